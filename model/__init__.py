@@ -1,0 +1,12 @@
+"""conefmu's physics: water entry of an elastic conical shell (Wagner theory, normal modes).
+
+No FMI and no file output in here; see conefmu/ for the FMU and the command line.
+"""
+
+from ._version import __version__
+from .cone import Cone
+from .tables import Tables, get_tables, N_MAX
+from .wetdry import ModalBasis, frequencies, modal_basis, regime, time_ratio
+
+__all__ = ["__version__", "Cone", "Tables", "get_tables", "N_MAX", "ModalBasis",
+           "frequencies", "modal_basis", "regime", "time_ratio"]

@@ -1,0 +1,75 @@
+"""The expensive tables of one truncation (N modes, Poisson ratio nu), built once and shared.
+
+Holds the plate modes (3.1)-(3.4), the hydrodynamic tables Q, Q', S, f (3.13)-(3.15), (3.36),
+(3.38), and the stiffness K0 = D and T (3.18), so that K = D + delta T for any cone. The
+hydrodynamic part depends on N only and the stiffness on (N, nu): each is cached in memory
+for the process and on disk (see cache.py).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cache import load_or_build
+from .cone import check_positive_int
+from .hydro import HydroTables
+from .modes import PlateModes
+from .shell import stiffness_T
+
+__all__ = ["Tables", "get_tables", "N_MAX"]
+
+N_MAX = 200     # beyond this C_n = e^-lambda underflows in the small-argument branches
+
+
+@dataclass(frozen=True, eq=False)
+class Tables:
+    n_modes: int
+    nu: float
+    modes: PlateModes
+    hydro: HydroTables
+    T: np.ndarray
+
+    @property
+    def lam4(self) -> np.ndarray:
+        """diagonal of D = diag(lambda_n^4)"""
+        return self.modes.lam**4
+
+    def K(self, delta: float) -> np.ndarray:
+        """stiffness D + delta T of (3.19)"""
+        return np.diag(self.lam4) + delta * self.T
+
+    def M(self, gamma: float, a: float = 1.0) -> np.ndarray:
+        """mass I + gamma S(a) of (3.19)"""
+        S = self.hydro.S1 if a == 1.0 else self.hydro.S(a)
+        return np.eye(self.n_modes) + gamma * S
+
+
+@functools.lru_cache(maxsize=None)
+def _hydro(n_modes: int) -> HydroTables:
+    def build():
+        modes = PlateModes(n_modes)
+        h = HydroTables(modes)
+        return {"lam": modes.lam, "A": modes.A, "breaks": h.interp.breaks,
+                "coef": h.interp.coef, "S_breaks": h.S_breaks, "f_breaks": h.f_breaks}
+    d = load_or_build("hydro", f"N{n_modes}", build)
+    modes = PlateModes(n_modes, lam=d["lam"], amplitude=d["A"])
+    return HydroTables(modes, d["breaks"], d["coef"], d["S_breaks"], d["f_breaks"])
+
+
+@functools.lru_cache(maxsize=None)
+def _tables(n_modes: int, nu: float) -> Tables:
+    hydro = _hydro(n_modes)
+    T = load_or_build("shell", f"N{n_modes}-nu{nu!r}",
+                      lambda: {"T": stiffness_T(hydro.modes, nu)})["T"]
+    return Tables(n_modes, nu, hydro.modes, hydro, T)
+
+
+def get_tables(n_modes: int = 20, nu: float = 0.3) -> Tables:
+    """The shared tables for N modes and Poisson ratio nu (built on first use)."""
+    n_modes = check_positive_int("n_modes", n_modes, 1, N_MAX)
+    if not (0.0 < float(nu) < 0.5):
+        raise ValueError(f"nu must be in (0, 0.5), got {nu!r}")
+    return _tables(n_modes, float(nu))
