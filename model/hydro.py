@@ -19,6 +19,8 @@ on a grid of step 0.002).
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 from scipy import special
 
@@ -83,6 +85,11 @@ class HydroTables:
         self.S_breaks = np.asarray(S_breaks)            # S(a_j) at the panel breaks
         self.f_breaks = np.asarray(f_breaks)
         self._gauss = gauss_legendre(ORDER + 3)         # exact for a^2 Q_n Q_m per panel
+        # Hot-path copies: coefficients of Q and of (Q, Q') as contiguous 2-D blocks per panel.
+        self._coef_Q = np.ascontiguousarray(self.interp.coef[..., 0])
+        self._coef_QdQ = np.ascontiguousarray(
+            self.interp.coef.reshape(self.interp.coef.shape[0], self.interp.order + 1, -1))
+        self._breaks_list = self.interp.breaks.tolist()
         self.S1 = self.S(1.0)
         self.f1 = self.f(1.0)
 
@@ -152,15 +159,46 @@ class HydroTables:
 
     def at(self, a: float):
         """(Q, Q', S, f) at one wetted radius a in [0, 1]: the solver's table look-up."""
-        j, t = self.interp.locate(a)
-        j = int(j)
-        QdQ = self.interp.basis(t) @ self.interp.coef[j].reshape(self.interp.order + 1, -1)
-        QdQ = QdQ.reshape(-1, 2)
-        if a <= self.interp.breaks[j]:
+        breaks = self._breaks_list
+        j = min(max(bisect.bisect_right(breaks, a) - 1, 0), len(breaks) - 2)
+        lo, hi = breaks[j], breaks[j + 1]
+        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))
+        QdQ = (basis @ self._coef_QdQ[j]).reshape(-1, 2)
+        if a <= lo:
             return QdQ[:, 0], QdQ[:, 1], self.S_breaks[j].copy(), self.f_breaks[j].copy()
         s, w = self._gauss
-        dS, df = self._panel_integrals(self.interp, j, a, s, w)
-        return QdQ[:, 0], QdQ[:, 1], self.S_breaks[j] + dS, self.f_breaks[j] + df
+        half = 0.5 * (a - lo)
+        x = lo + half * (s + 1.0)
+        Qg = self.interp.basis((2.0 * x - lo - hi) / (hi - lo)) @ self._coef_Q[j]
+        weight = (2.0 / np.pi) * half * w * x * x
+        Qw = Qg * weight[:, None]
+        return QdQ[:, 0], QdQ[:, 1], self.S_breaks[j] + Qg.T @ Qw, \
+            self.f_breaks[j] - Qw.sum(axis=0)
+
+    def Q_at(self, a: float) -> np.ndarray:
+        """Q_n(a) at one a (scalar fast path of Q)."""
+        breaks = self._breaks_list
+        j = min(max(bisect.bisect_right(breaks, a) - 1, 0), len(breaks) - 2)
+        lo, hi = breaks[j], breaks[j + 1]
+        return self.interp.basis((2.0 * a - lo - hi) / (hi - lo)) @ self._coef_Q[j]
+
+    def at_many(self, a):
+        """(Q, Q', S, f) at several wetted radii at once, shapes (K, N), (K, N), (K, N, N), (K, N)."""
+        a = np.asarray(a, dtype=float)
+        breaks = self.interp.breaks
+        j = np.clip(np.searchsorted(breaks, a, side="right") - 1, 0, len(breaks) - 2)
+        lo, hi = breaks[j], breaks[j + 1]
+        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))          # (K, P+1)
+        QdQ = np.matmul(basis[:, None, :], self._coef_QdQ[j])[:, 0].reshape(len(a), -1, 2)
+        s, w = self._gauss
+        half = 0.5 * (a - lo)
+        x = lo[:, None] + half[:, None] * (s + 1.0)                         # (K, G)
+        Bg = self.interp.basis((2.0 * x - (lo + hi)[:, None]) / (hi - lo)[:, None])
+        Qg = np.matmul(Bg, self._coef_Q[j])                                 # (K, G, N)
+        Qw = Qg * ((2.0 / np.pi) * half[:, None] * w * x * x)[..., None]
+        S = self.S_breaks[j] + np.matmul(Qg.transpose(0, 2, 1), Qw)
+        f = self.f_breaks[j] - Qw.sum(axis=1)
+        return QdQ[..., 0], QdQ[..., 1], S, f
 
     # ---------------------------------------------------------- potentials
     def phi(self, r, a: float, n_quad: int = 64) -> np.ndarray:

@@ -84,13 +84,26 @@ class ChebyshevPanels:
         return j, t
 
     def basis(self, t):
-        """Chebyshev polynomials T_0..T_order at t, shape (*t.shape, order + 1)."""
-        return _cheb.chebvander(np.asarray(t, dtype=float), self.order)
+        """Chebyshev polynomials T_0..T_order at t in [-1, 1], shape (*t.shape, order + 1).
+
+        T_k(t) = cos(k arccos t): one vectorised call, several times faster than the
+        recurrence of chebvander on the solver's hot path."""
+        theta = np.arccos(np.clip(np.asarray(t, dtype=float), -1.0, 1.0))
+        return np.cos(theta[..., None] * self._k)
+
+    @property
+    def _k(self):
+        k = self.__dict__.get("_k_cache")
+        if k is None:
+            k = self.__dict__["_k_cache"] = np.arange(self.order + 1, dtype=float)
+        return k
 
     def __call__(self, x):
         """Interpolated values, shape (*x.shape, *function_shape)."""
-        j, t = self.locate(x)
-        return self._eval(j, self.basis(t))
+        x = np.asarray(x, dtype=float)
+        j, t = self.locate(x.reshape(-1))
+        out = self._eval(j, self.basis(t))
+        return out.reshape(x.shape + out.shape[1:])
 
     def _eval(self, j, basis):
         coef = self.coef[j]                      # (*x.shape, order+1, *fshape)

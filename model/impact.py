@@ -1,0 +1,141 @@
+"""The impact stage (§3.1): system (3.19) with the Wagner condition (3.20), (3.37), written
+with the wetted radius a as the independent variable, as the paper integrates it (§4.2).
+
+State y = (b, q) in the paper's scales. With M(a) = I + gamma S(a) and K = D + delta T:
+    db/dt = M^-1 (q - gamma f(a)),        dq/dt = -K b / alpha,                  (3.19)
+    da/dt = (1 - Q(a).db/dt) / (pi/4 + Q'(a).b),                                 (3.37)
+and dy/da = (dy/dt) / (da/dt). Time is not integrated: (3.20) gives it exactly,
+    t(a) = pi a / 4 + b . Q(a),
+so the Wagner condition holds to rounding at every step. The second derivative b'' (3.35)
+    M b'' = -K b / alpha + gamma a' (2 a^2 / pi) Q (1 - Q.b')
+feeds the pressure and the force.
+
+Both terms of (3.37) must stay positive while a < 1: a vanishing denominator means a'(t) -> oo,
+a negative numerator a receding contact line; either way the Wagner model has broken down
+(NOTES, "The Wagner condition can fail") and `WagnerBreakdown` is raised.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .tables import Tables
+
+__all__ = ["ImpactSystem", "WagnerBreakdown", "Kinematics"]
+
+
+class WagnerBreakdown(ArithmeticError):
+    """The Wagner condition (3.37) failed during the impact stage."""
+
+    def __init__(self, message: str, a: float, t: float | None = None):
+        super().__init__(message)
+        self.a = a
+        self.t = t
+
+
+class Kinematics:
+    """Everything the loads need at one instant of the impact stage (dimensionless)."""
+    __slots__ = ("a", "t", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num", "den")
+
+
+class ImpactSystem:
+    """Right-hand side, Jacobian and derived quantities of the impact stage in the variable a."""
+
+    def __init__(self, tables: Tables, alpha: float, gamma: float, delta: float):
+        self.tables = tables
+        self.hydro = tables.hydro
+        self.N = tables.n_modes
+        self.alpha, self.gamma, self.delta = alpha, gamma, delta
+        self.K = tables.K(delta)
+        self.K_alpha = self.K / alpha
+        self.eye = np.eye(self.N)
+        self.nfev = 0
+        self.njev = 0
+
+    # ---------------------------------------------------------------- core
+    def kinematics(self, a: float, y: np.ndarray, check: bool = True) -> Kinematics:
+        """The state at (a, y); with `check`, both terms of (3.37) must be positive."""
+        N, g = self.N, self.gamma
+        Q, dQ, S, f = self.hydro.at(a)
+        M = self.eye + g * S
+        b, q = y[:N], y[N:]
+        bdot = np.linalg.solve(M, q - g * f)
+        num = 1.0 - Q @ bdot
+        den = 0.25 * math.pi + dQ @ b
+        if not (num > 0.0 and math.isfinite(num * den)) or (check and not den > 0.0):
+            self._breakdown(a, b, Q, num, den)
+        k = Kinematics()
+        k.a, k.b, k.q, k.bdot, k.Q, k.dQ, k.S, k.f = a, b, q, bdot, Q, dQ, S, f
+        k.num, k.den = num, den
+        k.adot = num / den
+        k.t = 0.25 * math.pi * a + b @ Q
+        k.bddot = None
+        return k
+
+    def _breakdown(self, a, b, Q, num, den):
+        t = 0.25 * math.pi * a + float(b @ Q)
+        which = []
+        if not num > 0.0:
+            which.append(f"numerator 1 - Q.db/dt = {num:.3g}")
+        if not den > 0.0:
+            which.append(f"denominator pi/4 + Q'.b = {den:.3g}")
+        raise WagnerBreakdown(
+            "Wagner condition (3.37) broke down during the impact stage at a/R = "
+            f"{a:.6f}, dimensionless t = {t:.6g}: {' and '.join(which) or 'non-finite'} is not "
+            "positive (the shell is too flexible for this entry speed; the contact-line speed "
+            "becomes infinite or negative)", a, t)
+
+    def rhs(self, a: float, y: np.ndarray) -> np.ndarray:
+        """dy/da = (dy/dt) den / num: smooth where den crosses 0, so the stepper cannot
+        detect that; the solver checks den at every accepted step instead."""
+        self.nfev += 1
+        k = self.kinematics(a, y, check=False)
+        out = np.empty_like(y)
+        out[:self.N] = k.bdot / k.adot
+        out[self.N:] = -(self.K_alpha @ k.b) / k.adot
+        return out
+
+    def rhs_many(self, a: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """dy/da at several (a_i, y_i) at once (Radau's three stages): one batched solve."""
+        self.nfev += len(a)
+        N, g = self.N, self.gamma
+        Q, dQ, S, f = self.hydro.at_many(a)
+        M = self.eye + g * S
+        b, q = Y[:, :N], Y[:, N:]
+        bdot = np.linalg.solve(M, (q - g * f)[..., None])[..., 0]
+        num = 1.0 - (Q * bdot).sum(axis=1)
+        den = 0.25 * math.pi + (dQ * b).sum(axis=1)
+        bad = ~((num > 0) & np.isfinite(num * den))
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            self._breakdown(a[i], b[i], Q[i], num[i], den[i])
+        adot = (num / den)[:, None]
+        return np.concatenate([bdot / adot, -(b @ self.K_alpha.T) / adot], axis=1)
+
+    def jacobian(self, a: float, y: np.ndarray) -> np.ndarray:
+        """d(dy/da)/dy: the linear part L / a' plus the rank-one term from a'(y)."""
+        self.njev += 1
+        N = self.N
+        k = self.kinematics(a, y, check=False)
+        Minv = np.linalg.inv(self.eye + self.gamma * k.S)
+        F = np.concatenate([k.bdot, -(self.K_alpha @ k.b)])
+        grad_adot = np.concatenate([-(k.num / k.den**2) * k.dQ, -(Minv @ k.Q) / k.den])
+        J = np.zeros((2 * N, 2 * N))
+        J[:N, N:] = Minv / k.adot
+        J[N:, :N] = -self.K_alpha / k.adot
+        J -= np.outer(F, grad_adot) / k.adot**2
+        return J
+
+    # ----------------------------------------------------------- derived
+    def time(self, a: float, b: np.ndarray) -> float:
+        """t(a) from the Wagner condition (3.20)."""
+        return 0.25 * math.pi * a + float(b @ self.hydro.Q_at(a))
+
+    def with_acceleration(self, k: Kinematics) -> Kinematics:
+        """Fill k.bddot from (3.35)."""
+        M = self.eye + self.gamma * k.S
+        rhs = -(self.K_alpha @ k.b) + self.gamma * k.adot * (2.0 * k.a**2 / math.pi) * k.Q * k.num
+        k.bddot = np.linalg.solve(M, rhs)
+        return k

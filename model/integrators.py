@@ -1,0 +1,296 @@
+"""Integrators of the impact stage in the variable a, chosen by name (METHODS).
+
+Each is a stepper with `step()` returning an accepted `Step` that carries its own dense
+output y(a) on [a0, a1]; the stepping sequence depends on the error control only, never on
+where the caller wants output, so results do not depend on the output grid.
+
+* "paper-rk4": the paper's classical RK4 at a fixed step da (§4.2), cubic Hermite output.
+  Explicit: stable only for da below about 2 sqrt(2) (4/pi) sqrt(alpha) / lambda_N^2 (NOTES).
+* "radau": Radau IIA of order 5 (Hairer & Wanner's RADAU5, as in scipy's Radau) with the
+  analytic rank-one Jacobian of impact.py and the three stages evaluated in one batched
+  call. A-stable, so its step is set by accuracy, not by the N^-2 stability bound.
+* "RK45", "DOP853", "Radau", "BDF", "LSODA": scipy.integrate's solvers (the Jacobian is
+  passed to the implicit ones), for comparison.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import integrate
+from scipy.linalg import lu_factor, lu_solve
+
+__all__ = ["METHODS", "Step", "make_stepper", "DEFAULT_METHOD"]
+
+DEFAULT_METHOD = "radau"
+
+
+class Step:
+    """An accepted step from a0 to a1 with y(a) = sum_k coef[k] s^k, s = (a - a0)/(a1 - a0),
+    or with a scipy DenseOutput."""
+
+    def __init__(self, a0, a1, y0, y1, coef=None, dense=None):
+        self.a0, self.a1, self.y0, self.y1 = a0, a1, y0, y1
+        self.coef, self.dense = coef, dense
+
+    def y(self, a: float) -> np.ndarray:
+        if a >= self.a1:
+            return self.y1
+        if a <= self.a0:
+            return self.y0
+        if self.coef is not None:
+            s = (a - self.a0) / (self.a1 - self.a0)
+            out = self.coef[-1].copy()
+            for c in self.coef[-2::-1]:
+                out = out * s + c
+            return out
+        return self.dense(a)
+
+
+def _hermite(a0, a1, y0, y1, f0, f1):
+    """Cubic Hermite coefficients in s from end values and slopes dy/da."""
+    h = a1 - a0
+    d = y1 - y0
+    return np.array([y0, h * f0, 3 * d - h * (2 * f0 + f1), -2 * d + h * (f0 + f1)])
+
+
+class RK4:
+    """Classical fourth-order Runge-Kutta at a fixed step da (the last step lands on a = 1)."""
+
+    def __init__(self, system, y0, da: float = 1e-4, **_):
+        if not (0.0 < da <= 0.1):
+            raise ValueError(f"da must be in (0, 0.1], got {da!r}")
+        self.sys = system
+        self.n_steps = int(np.ceil(1.0 / da - 1e-9))
+        self.k_step = 0
+        self.a, self.y = 0.0, np.array(y0, float)
+        self.f = system.rhs(0.0, self.y)
+        self.nsteps = 0
+
+    def step(self) -> Step:
+        h = 1.0 / self.n_steps
+        a, y, k1 = self.a, self.y, self.f
+        k2 = self.sys.rhs(a + 0.5 * h, y + 0.5 * h * k1)
+        k3 = self.sys.rhs(a + 0.5 * h, y + 0.5 * h * k2)
+        a1 = (self.k_step + 1) / self.n_steps
+        k4 = self.sys.rhs(a1, y + h * k3)
+        y1 = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        f1 = self.sys.rhs(a1, y1)
+        step = Step(a, a1, y, y1, coef=_hermite(a, a1, y, y1, k1, f1))
+        self.k_step += 1
+        self.nsteps += 1
+        self.a, self.y, self.f = a1, y1, f1
+        return step
+
+
+# ------------------------------------------------------------------ Radau IIA (5)
+_S6 = 6**0.5
+_C = np.array([(4 - _S6) / 10, (4 + _S6) / 10, 1.0])
+_E = np.array([-13 - 7 * _S6, -13 + 7 * _S6, -1]) / 3
+_MU_REAL = 3 + 3 ** (2 / 3) - 3 ** (1 / 3)
+_MU_COMPLEX = 3 + 0.5 * (3 ** (1 / 3) - 3 ** (2 / 3)) - 0.5j * (3 ** (5 / 6) + 3 ** (7 / 6))
+_T = np.array([[0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
+               [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
+               [1, 1, 0]])
+_TI = np.array([[4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
+                [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
+                [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
+# Collocation polynomial through the stages: y0 + sum_k (Z^T P)[:, k] s^(k+1)
+_P = np.array([[13 / 3 + 7 * _S6 / 3, -23 / 3 - 22 * _S6 / 3, 10 / 3 + 5 * _S6],
+               [13 / 3 - 7 * _S6 / 3, -23 / 3 + 22 * _S6 / 3, 10 / 3 - 5 * _S6],
+               [1 / 3, -8 / 3, 10 / 3]])
+_NEWTON_MAXITER = 6
+
+
+class Radau5:
+    """Adaptive Radau IIA of order 5 in a, with the analytic Jacobian and batched stages."""
+
+    def __init__(self, system, y0, rtol: float = 1e-8, atol: float | None = None,
+                 first_step: float = 1e-3, **_):
+        if not (1e-13 <= rtol < 1e-1):
+            raise ValueError(f"rtol must be in [1e-13, 0.1), got {rtol!r}")
+        self.sys = system
+        self.rtol = rtol
+        # b and q are O(1e-3 .. 1) in the paper's scales; atol keeps zero components controlled.
+        self.atol = rtol * 1e-3 if atol is None else atol
+        self.a, self.y = 0.0, np.array(y0, float)
+        self.f = system.rhs(0.0, self.y)
+        self.h = first_step
+        self.n = len(self.y)
+        self.newton_tol = max(10 * np.finfo(float).eps / rtol, min(0.03, rtol**0.5))
+        self.nsteps = self.nlu = self.nrejected = 0
+        self.J = None
+        self.LU = None
+        self.h_lu = None
+        self.Z_prev = None
+
+    def _factor(self, h):
+        I = np.eye(self.n)
+        self.LU = (lu_factor(_MU_REAL / h * I - self.J),
+                   lu_factor(_MU_COMPLEX / h * I - self.J))
+        self.h_lu = h
+        self.nlu += 1
+
+    def _newton(self, h, Z0, scale):
+        a, y = self.a, self.y
+        W = _TI @ Z0
+        Z = Z0
+        lu_r, lu_c = self.LU
+        dW_old, rate = None, None
+        ch = a + h * _C
+        for k in range(_NEWTON_MAXITER):
+            F = self.sys.rhs_many(ch, y + Z)
+            f_r = F.T @ _TI[0] - _MU_REAL / h * W[0]
+            f_c = F.T @ (_TI[1] + 1j * _TI[2]) - _MU_COMPLEX / h * (W[1] + 1j * W[2])
+            d_r = lu_solve(lu_r, f_r)
+            d_c = lu_solve(lu_c, f_c)
+            dW = np.array([d_r, d_c.real, d_c.imag])
+            dW_norm = np.sqrt(np.mean((dW / scale) ** 2))
+            if dW_old is not None:
+                rate = dW_norm / dW_old
+                if rate >= 1 or rate ** (_NEWTON_MAXITER - k) / (1 - rate) * dW_norm > \
+                        self.newton_tol:
+                    return False, Z, rate
+            W = W + dW
+            Z = _T @ W
+            if dW_norm == 0 or (rate is not None and rate / (1 - rate) * dW_norm <
+                                self.newton_tol):
+                return True, Z, rate
+            dW_old = dW_norm
+        return False, Z, rate
+
+    def step(self) -> Step:
+        a, y, f = self.a, self.y, self.f
+        h = min(self.h, 1.0 - a)
+        if 1.0 - a - h < 1e-12:
+            h = 1.0 - a
+        if self.J is None:
+            self.J = self.sys.jacobian(a, y)
+            self.jac_fresh = True
+        last_error = None
+        while True:
+            if h < 1e-14:
+                raise last_error or ArithmeticError(f"Radau step size underflow at a = {a:.6g}")
+            if self.LU is None or self.h_lu != h:
+                self._factor(h)
+            Z0 = np.zeros((3, self.n)) if self.Z_prev is None else self._extrapolate(h)
+            scale = self._scale(y, y)
+            try:
+                ok, Z, rate = self._newton(h, Z0, scale)
+            except ArithmeticError as exc:
+                ok, Z, rate = False, None, None         # a stage left the admissible region
+                last_error = exc
+            if not ok:
+                if not self.jac_fresh:
+                    self.J = self.sys.jacobian(a, y)
+                    self.jac_fresh = True
+                else:
+                    h *= 0.5
+                self.LU = None
+                self.nrejected += 1
+                continue
+            y1 = y + Z[-1]
+            ZE = Z.T @ _E / h
+            err0 = f + ZE
+            lu_r = self.LU[0]
+            err = lu_solve(lu_r, err0)
+            scale = self._scale(y, y1)
+            err_norm = np.sqrt(np.mean((err / scale) ** 2))
+            if err_norm > 1:
+                # Hairer's refinement for the first rejected step: damp the stiff error part.
+                try:
+                    err = lu_solve(lu_r, self.sys.rhs(a, y + err) + ZE)
+                    err_norm = np.sqrt(np.mean((err / scale) ** 2))
+                except ArithmeticError:
+                    pass
+            safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + 4)
+            if err_norm > 1:
+                h *= max(0.2, safety * err_norm ** -0.25)
+                self.nrejected += 1
+                continue
+            break
+        factor = 10.0 if err_norm == 0 else min(10.0, safety * err_norm ** -0.25)
+        a1 = a + h
+        if abs(a1 - 1.0) < 1e-12:
+            a1 = 1.0
+        coef = np.vstack([y[None], (Z.T @ _P).T])
+        step = Step(a, a1, y, y1, coef=coef)
+        self.Z_prev, self.h_prev = Z, h
+        self.a, self.y = a1, y1
+        self.f = self.sys.rhs(a1, y1)
+        self.nsteps += 1
+        # Keep the Jacobian while Newton converges fast; refresh it otherwise.
+        if rate is None or rate > 1e-3:
+            self.J = self.sys.jacobian(a1, y1)
+            self.jac_fresh = True
+            self.LU = None
+        else:
+            self.jac_fresh = False
+        if factor < 1.2 and self.LU is not None:
+            factor = 1.0                                  # keep h, reuse the LU
+        self.h = h * factor
+        return step
+
+    def _scale(self, y0, y1):
+        """Error scale per block (b, then q): rtol times the block's largest entry.
+
+        Component-wise scaling would make the tiny high-mode amplitudes set the step and
+        force every free oscillation of mode N to be resolved, although they weigh nothing
+        in w, F or a; a norm-wise scale per block asks for what the outputs need."""
+        n = self.n // 2
+        sb = max(np.abs(y0[:n]).max(), np.abs(y1[:n]).max())
+        sq = max(np.abs(y0[n:]).max(), np.abs(y1[n:]).max())
+        scale = np.empty(self.n)
+        scale[:n] = self.atol + self.rtol * sb
+        scale[n:] = self.atol + self.rtol * sq
+        return scale
+
+    def _extrapolate(self, h):
+        """Initial guess for Z from the previous step's collocation polynomial."""
+        s = (self.h_prev + h * _C) / self.h_prev
+        Qp = self.Z_prev.T @ _P                           # (n, 3)
+        poly = Qp @ np.array([s, s**2, s**3])             # values at the new stages (n, 3)
+        return (poly - self.Z_prev[-1][:, None]).T
+
+
+class ScipyStepper:
+    """scipy.integrate's OdeSolver classes, stepping in a from 0 to 1."""
+
+    def __init__(self, system, y0, method: str, rtol: float = 1e-8, atol=None, **_):
+        if not (1e-13 <= rtol < 1e-1):
+            raise ValueError(f"rtol must be in [1e-13, 0.1), got {rtol!r}")
+        cls = integrate._ivp.ivp.METHODS[method]
+        kw = {}
+        if method in ("Radau", "BDF", "LSODA"):
+            kw["jac"] = system.jacobian
+        self.solver = cls(system.rhs, 0.0, np.array(y0, float), 1.0, rtol=rtol,
+                          atol=rtol * 1e-3 if atol is None else atol, **kw)
+        self.a, self.y = 0.0, np.array(y0, float)
+        self.nsteps = 0
+
+    @property
+    def nlu(self):
+        return getattr(self.solver, "nlu", 0)
+
+    def step(self) -> Step:
+        s = self.solver
+        a0, y0 = s.t, s.y.copy()
+        msg = s.step()
+        if s.status == "failed":
+            raise ArithmeticError(f"scipy {type(s).__name__} failed at a = {a0:.6g}: {msg}")
+        self.nsteps += 1
+        self.a, self.y = s.t, s.y.copy()
+        return Step(a0, s.t, y0, self.y, dense=s.dense_output())
+
+
+METHODS = {
+    "paper-rk4": RK4,
+    "radau": Radau5,
+    **{name: (lambda sys, y0, _m=name, **kw: ScipyStepper(sys, y0, _m, **kw))
+       for name in ("RK45", "DOP853", "Radau", "BDF", "LSODA")},
+}
+
+
+def make_stepper(method: str, system, y0, **options):
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+    return METHODS[method](system, y0, **options)

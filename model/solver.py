@@ -1,0 +1,227 @@
+"""The time-domain solver: one object advanced to any time, shared by `simulate` and the FMU.
+
+The impact stage (impact.py) is integrated in a from 0 to 1 by the chosen stepper
+(integrators.py); the penetration stage (penetration.py) is exact. Outputs at a time t come
+from the dense output of the step that covers t, so they never depend on how the caller cut
+the interval into output or communication steps.
+
+Dimensionless inside (the paper's scales (2.9)-(2.10)), SI at the interface: `advance_to`
+takes seconds and `Snapshot` converts with the cone's scales.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+from .cone import Cone, check_positive_int
+from .impact import ImpactSystem, WagnerBreakdown
+from .integrators import DEFAULT_METHOD, METHODS, make_stepper
+from .penetration import Penetration
+from .tables import N_MAX, get_tables
+
+__all__ = ["Solver", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS"]
+
+MODELS = ("shell", "plate")
+
+
+class SolverError(ArithmeticError):
+    """The integration failed (step-size control, non-finite values)."""
+
+
+class Snapshot:
+    """The state at one instant in SI units; `dimless` keeps the paper's variables."""
+
+    __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "F_series", "B_sing",
+                 "dimless")
+
+    def __init__(self, cone: Cone, tables, t, stage, a, adot, b, bdot, bddot, B_sing, f_a,
+                 K_alpha_b, gamma):
+        self.dimless = dict(t=t, a=a, adot=adot, b=b, bdot=bdot, bddot=bddot, B=B_sing,
+                            K_alpha_b=K_alpha_b, gamma=gamma)
+        self.t = t * cone.T_sc
+        self.stage = stage
+        self.a = a * cone.R
+        self.adot = adot * cone.R / cone.T_sc
+        self.b = b * cone.w_scale
+        self.bdot = bdot * cone.V
+        self.bddot = bddot * cone.V / cone.T_sc
+        self.B_sing = B_sing
+        # Exact force F = 2 pi (a B + sum b''_n f_n(a)) (NOTES), scale rho V^2 R^2 / sin(beta).
+        self.F = 2 * math.pi * (a * B_sing + bddot @ f_a) * cone.F_scale
+        self.F_series = None
+
+
+class Solver:
+    """Advance the water entry of `cone` to any time.
+
+    method: one of METHODS ("radau" by default; "paper-rk4" takes `da`; scipy's "RK45",
+    "DOP853", "Radau", "BDF", "LSODA" take `rtol`). model: "shell" (the paper's cone) or
+    "plate" (Scolan's model: delta = 0).
+    """
+
+    def __init__(self, cone: Cone, n_modes: int = 20, method: str = DEFAULT_METHOD,
+                 rtol: float = 1e-8, atol: float | None = None, da: float = 1e-4,
+                 model: str = "shell"):
+        if not isinstance(cone, Cone):
+            raise TypeError(f"cone must be a model.Cone, got {type(cone).__name__}")
+        self.n_modes = check_positive_int("n_modes", n_modes, 1, N_MAX)
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        self.cone, self.method, self.model = cone, method, model
+        self.tables = get_tables(self.n_modes, cone.nu)
+        self.delta = cone.delta if model == "shell" else 0.0
+        self.alpha, self.gamma = cone.alpha, cone.gamma
+        self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta)
+        self._options = dict(rtol=rtol, atol=atol, da=da)
+        self.stepper = make_stepper(method, self.system, np.zeros(2 * self.n_modes),
+                                    **self._options)
+        self.step = None                     # the last accepted step (dense output)
+        self.t_step_start = 0.0              # dimensionless time at the last step's start
+        self.t_step_end = 0.0                # dimensionless time reached by the steps
+        self.t_star = None                   # end of the impact stage (dimensionless)
+        self.penetration = None
+        self.status = "running"
+        self.message = ""
+
+    # ----------------------------------------------------------- counters
+    @property
+    def nfev(self):
+        return self.system.nfev
+
+    @property
+    def njev(self):
+        return self.system.njev
+
+    @property
+    def nsteps(self):
+        return self.stepper.nsteps
+
+    @property
+    def nlu(self):
+        return getattr(self.stepper, "nlu", 0)
+
+    @property
+    def t(self) -> float:
+        """time [s] up to which the solution is known"""
+        return math.inf if self.penetration is not None else self.t_step_end * self.cone.T_sc
+
+    # ------------------------------------------------------------- advance
+    def advance_to(self, t: float) -> Snapshot:
+        """Integrate up to time t [s] (t >= 0) and return the state there."""
+        if not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0):
+            raise ValueError(f"t must be a finite time >= 0 s, got {t!r}")
+        if self.status == "failed":
+            raise SolverError(f"the solver failed earlier: {self.message}")
+        tau = t / self.cone.T_sc
+        if self.step is not None and tau < self.t_step_start * (1 - 1e-14):
+            raise ValueError(f"t = {t} s lies before the last step (t >= "
+                             f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
+                             "forward; restore a saved state or create a new Solver to go back")
+        try:
+            while self.penetration is None and (self.step is None or tau > self.t_step_end):
+                self._take_step()
+        except (WagnerBreakdown, SolverError) as exc:
+            self.status, self.message = "failed", str(exc)
+            raise
+        except ArithmeticError as exc:
+            self.status, self.message = "failed", f"integration failed: {exc}"
+            raise SolverError(self.message) from exc
+        return self._snapshot(tau)
+
+    def _take_step(self):
+        step = self.stepper.step()
+        if not np.all(np.isfinite(step.y1)):
+            raise SolverError(f"non-finite state at a/R = {step.a1:.6g} ({self.method})")
+        self.system.kinematics(step.a1, step.y1, check=True)     # raises WagnerBreakdown
+        t1 = self._time(step.a1, step.y1)
+        if t1 <= self.t_step_end - 1e-15:
+            raise WagnerBreakdown(f"time decreased along the impact stage at a/R = "
+                                  f"{step.a1:.6g}: the Wagner condition has broken down",
+                                  step.a1, t1)
+        self.t_step_start = self.t_step_end
+        self.step, self.t_step_end = step, t1
+        if step.a1 >= 1.0:
+            self._start_penetration(step.y1)
+
+    def _start_penetration(self, y_star):
+        k = self.system.kinematics(1.0, y_star)
+        self.t_star = k.t
+        self.penetration = Penetration(self.tables, self.alpha, self.gamma, self.delta,
+                                       k.t, k.b, k.bdot)
+
+    def _time(self, a, y):
+        return self.system.time(a, y[:self.n_modes])
+
+    # -------------------------------------------------------------- output
+    def _a_at(self, tau: float) -> float:
+        """The wetted radius at time tau inside the current step: t(a) = tau by (3.20).
+
+        t(a) is smooth and increasing on a step, so a safeguarded secant iteration from the
+        step ends converges in a few evaluations; bisection keeps it inside the bracket."""
+        step = self.step
+        a_lo, a_hi = step.a0, step.a1
+        t_lo, t_hi = self._time(a_lo, step.y0) - tau, self.t_step_end - tau
+        if t_hi <= 0:
+            return a_hi
+        if t_lo >= 0:
+            return a_lo
+        for _ in range(60):
+            a = a_lo - t_lo * (a_hi - a_lo) / (t_hi - t_lo)
+            if not (a_lo < a < a_hi):
+                a = 0.5 * (a_lo + a_hi)
+            g = self._time(a, step.y(a)) - tau
+            if g == 0 or a_hi - a_lo < 4e-16 * max(1.0, a):
+                return a
+            if g < 0:
+                a_lo, t_lo = a, g
+            else:
+                a_hi, t_hi = a, g
+            if abs(g) < 1e-15 * max(1.0, abs(tau)):
+                return a
+        return a
+
+    def _snapshot(self, tau: float) -> Snapshot:
+        N = self.n_modes
+        if self.penetration is not None and tau >= self.t_star:
+            b, bdot, bddot = self.penetration.state(tau)
+            f1 = self.tables.hydro.f1
+            return Snapshot(self.cone, self.tables, tau, 2, 1.0, 0.0, b, bdot, bddot, 0.0, f1,
+                            self.system.K_alpha @ b, self.gamma)
+        a = self._a_at(tau)
+        y = self.step.y(a)
+        k = self.system.with_acceleration(self.system.kinematics(a, y, check=False))
+        B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
+        return Snapshot(self.cone, self.tables, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
+                        B_sing, k.f, self.system.K_alpha @ y[:N], self.gamma)
+
+    # --------------------------------------------------------------- state
+    def get_state(self) -> dict:
+        """Everything needed to continue from here (picklable for the built-in methods)."""
+        return {"stepper": copy.deepcopy(self._stepper_data()), "step": copy.deepcopy(self.step),
+                "t_step_start": self.t_step_start, "t_step_end": self.t_step_end, "t_star": self.t_star,
+                "penetration": copy.deepcopy(self.penetration), "status": self.status,
+                "message": self.message, "nfev": self.system.nfev, "njev": self.system.njev}
+
+    def set_state(self, state: dict) -> None:
+        self._restore_stepper(copy.deepcopy(state["stepper"]))
+        self.step = copy.deepcopy(state["step"])
+        self.t_step_end, self.t_star = state["t_step_end"], state["t_star"]
+        self.t_step_start = state["t_step_start"]
+        self.penetration = copy.deepcopy(state["penetration"])
+        self.status, self.message = state["status"], state["message"]
+        self.system.nfev, self.system.njev = state["nfev"], state["njev"]
+
+    def _stepper_data(self):
+        data = dict(self.stepper.__dict__)
+        data.pop("sys", None)
+        if "solver" in data:                   # scipy: its closures hold the system
+            data["solver"] = self.stepper.solver
+        return data
+
+    def _restore_stepper(self, data):
+        data["sys"] = self.system
+        self.stepper.__dict__.update(data)
