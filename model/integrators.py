@@ -124,9 +124,9 @@ class Radau5:
         self.Z_prev = None
 
     def _factor(self, h):
-        I = np.eye(self.n)
-        self.LU = (lu_factor(_MU_REAL / h * I - self.J),
-                   lu_factor(_MU_COMPLEX / h * I - self.J))
+        eye = np.eye(self.n)
+        self.LU = (lu_factor(_MU_REAL / h * eye - self.J),
+                   lu_factor(_MU_COMPLEX / h * eye - self.J))
         self.h_lu = h
         self.nlu += 1
 
