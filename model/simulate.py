@@ -17,8 +17,7 @@ from scipy import special
 
 from ._version import __version__
 from .cone import Cone
-from .shell import ModeIntegrals
-from .solver import Solver
+from .solver import W_MAX_POINTS, Solver
 
 __all__ = ["simulate", "Result", "default_times", "UNITS"]
 
@@ -89,11 +88,6 @@ class Result:
         return np.array([x.dimless[key] for x in self.snapshots])
 
     # ----------------------------------------------------------- structure
-    def _integrals(self, x):
-        x = np.atleast_1d(np.asarray(x, dtype=float))
-        if np.any(~np.isfinite(x)) or np.any(x <= 0) or np.any(x > self.cone.R * (1 + 1e-12)):
-            raise ValueError(f"x must lie in (0, R] = (0, {self.cone.R}] m")
-        return ModeIntegrals(self.tables.modes, self.cone.nu, np.minimum(x / self.cone.R, 1.0))
 
     def w(self, x) -> np.ndarray:
         """Normal deflection w(x, t) [m] (positive up), shape (T, X)."""
@@ -102,7 +96,7 @@ class Result:
             raise ValueError(f"x must lie in [0, R] = [0, {self.cone.R}] m")
         return self.b @ self.tables.modes.psi(np.minimum(x / self.cone.R, 1.0))
 
-    def w_max(self, n_points: int = 400) -> np.ndarray:
+    def w_max(self, n_points: int = W_MAX_POINTS) -> np.ndarray:
         """Largest |w| over the shell at each time [m], shape (T,)."""
         x = np.linspace(0.0, self.cone.R, n_points)
         return np.abs(self.w(x)).max(axis=1)
@@ -110,9 +104,11 @@ class Result:
     def strains(self, x) -> dict:
         """Physical strains (tension positive) at x [m] along the generator, each (T, X):
         xx_inner, xx_outer, tt_inner, tt_outer, and the membrane/bending parts (2.20)."""
-        ops = self._integrals(x).strain_operators(self.solver.delta)
-        scale = self.cone.strain_scale / self.cone.w_scale      # b is in metres
-        return {k: (self.b @ v) * scale for k, v in ops.items()}
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        if np.any(~np.isfinite(x)) or np.any(x <= 0) or np.any(x > self.cone.R * (1 + 1e-12)):
+            raise ValueError(f"x must lie in (0, R] = (0, {self.cone.R}] m")
+        ops = self.solver.strain_operators(np.minimum(x / self.cone.R, 1.0))
+        return {k: self.b @ v for k, v in ops.items()}
 
     # --------------------------------------------------------------- loads
     def pressure(self, r, method: str = "improved") -> np.ndarray:

@@ -19,11 +19,13 @@ from .cone import Cone, check_positive_int
 from .impact import ImpactSystem, WagnerBreakdown
 from .integrators import DEFAULT_METHOD, METHODS, make_stepper
 from .penetration import Penetration
+from .shell import ModeIntegrals
 from .tables import N_MAX, get_tables
 
-__all__ = ["Solver", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS"]
+__all__ = ["Solver", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS", "W_MAX_POINTS"]
 
 MODELS = ("shell", "plate")
+W_MAX_POINTS = 401        # points along the generator over which max |w| is taken
 
 
 class SolverError(ArithmeticError):
@@ -197,6 +199,18 @@ class Solver:
         B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
         return Snapshot(self.cone, self.tables, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
                         B_sing, k.f, self.system.K_alpha @ y[:N], self.gamma)
+
+    # ------------------------------------------------------------ structure
+    def strain_operators(self, x_rel) -> dict:
+        """Maps from b [m] to the strains (2.19)-(2.20) at x/R = x_rel in (0, 1], each an
+        (N, X) array: strain = b @ op (tension positive, NOTES erratum 3)."""
+        ops = ModeIntegrals(self.tables.modes, self.cone.nu, x_rel).strain_operators(self.delta)
+        scale = self.cone.strain_scale / self.cone.w_scale
+        return {k: v * scale for k, v in ops.items()}
+
+    def deflection_operator(self, x_rel) -> np.ndarray:
+        """psi_n(x/R), (N, X): w = b @ op with b in metres."""
+        return self.tables.modes.psi(np.asarray(x_rel, dtype=float))
 
     # --------------------------------------------------------------- state
     def get_state(self) -> dict:
