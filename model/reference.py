@@ -18,10 +18,19 @@ import numpy as np
 
 from .cone import Cone
 from .shell import ModeIntegrals
-from .simulate import default_times, simulate
 from .tables import get_tables
 
-__all__ = ["rigid_cone", "quasi_static", "dynamic_amplification"]
+__all__ = ["rigid_cone", "quasi_static", "quasi_static_b", "dynamic_amplification"]
+
+
+def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a) -> np.ndarray:
+    """Static modal amplitudes under the rigid cone's pressure at wetted radius a (paper
+    scales): (D + delta T) b = alpha gamma (8 a^2 / pi^2) Q(a); shape (*a.shape, N)."""
+    a = np.asarray(a, dtype=float)
+    p_n = (8.0 * a[..., None] ** 2 / math.pi**2) * tables.hydro.Q(a)
+    K = tables.K(delta)
+    flat = p_n.reshape(-1, tables.n_modes)
+    return np.linalg.solve(K, alpha * gamma * flat.T).T.reshape(p_n.shape)
 
 
 def rigid_cone(cone: Cone, t) -> dict:
@@ -41,8 +50,7 @@ def quasi_static(cone: Cone, t, n_modes: int = 20, model: str = "shell") -> dict
     rigid = rigid_cone(cone, t)
     a = rigid["a"] / cone.R
     impact = np.asarray(t, float) / cone.T_sc < math.pi / 4
-    p_n = (8.0 * a[:, None] ** 2 / math.pi**2) * tables.hydro.Q(a) * impact[:, None]
-    b = np.linalg.solve(tables.K(delta), (cone.alpha * cone.gamma * p_n).T).T
+    b = quasi_static_b(tables, cone.alpha, cone.gamma, delta, a) * impact[:, None]
     return {"t": rigid["t"], "a": rigid["a"], "F": rigid["F"], "b": b * cone.w_scale,
             "delta": delta}
 
@@ -54,6 +62,7 @@ def dynamic_amplification(cone: Cone, n_modes: int = 20, gauge_x: float | None =
 
     The elastic response runs through the impact stage and the penetration stage up to t_end
     (default 3 T_sc), where the largest response of an impulsive impact occurs."""
+    from .simulate import default_times, simulate      # simulate -> solver -> this module
     gauge_x = 0.95 * cone.R if gauge_x is None else gauge_x
     t = default_times(cone, t_end, n_times)
     res = simulate(cone, n_modes=n_modes, t_eval=t, **solver_options)

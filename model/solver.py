@@ -19,13 +19,20 @@ from .cone import Cone, check_positive_int
 from .impact import ImpactSystem, WagnerBreakdown
 from .integrators import DEFAULT_METHOD, METHODS, make_stepper
 from .penetration import Penetration
+from .reference import quasi_static_b
 from .shell import ModeIntegrals
 from .tables import N_MAX, get_tables
 
 __all__ = ["Solver", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS", "W_MAX_POINTS"]
 
-MODELS = ("shell", "plate")
+MODELS = ("shell", "plate", "quasistatic", "rigid")
 W_MAX_POINTS = 401        # points along the generator over which max |w| is taken
+
+
+class _NoStepper:
+    """Stands in for a stepper when the model has a closed form."""
+    nsteps = 0
+    nlu = 0
 
 
 class SolverError(ArithmeticError):
@@ -59,8 +66,9 @@ class Solver:
     """Advance the water entry of `cone` to any time.
 
     method: one of METHODS ("radau" by default; "paper-rk4" takes `da`; scipy's "RK45",
-    "DOP853", "Radau", "BDF", "LSODA" take `rtol`). model: "shell" (the paper's cone) or
-    "plate" (Scolan's model: delta = 0).
+    "DOP853", "Radau", "BDF", "LSODA" take `rtol`). model: "shell" (the paper's cone),
+    "plate" (Scolan's model: delta = 0), "quasistatic" (the rigid cone's load on the static
+    shell, no inertia) or "rigid" (closed form, b = 0); the last two need no integration.
     """
 
     def __init__(self, cone: Cone, n_modes: int = 20, method: str = DEFAULT_METHOD,
@@ -75,12 +83,18 @@ class Solver:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.cone, self.method, self.model = cone, method, model
         self.tables = get_tables(self.n_modes, cone.nu)
-        self.delta = cone.delta if model == "shell" else 0.0
+        self.delta = 0.0 if model == "plate" else cone.delta
         self.alpha, self.gamma = cone.alpha, cone.gamma
         self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta)
         self._options = dict(rtol=rtol, atol=atol, da=da)
-        self.stepper = make_stepper(method, self.system, np.zeros(2 * self.n_modes),
-                                    **self._options)
+        self.closed_form = model in ("quasistatic", "rigid")
+        if self.closed_form:
+            self.method = "closed-form"
+            self.stepper = _NoStepper()
+            self.t_star = math.pi / 4                  # rigid-cone wetting time
+        else:
+            self.stepper = make_stepper(method, self.system, np.zeros(2 * self.n_modes),
+                                        **self._options)
         self.step = None                     # the last accepted step (dense output)
         self.t_step_start = 0.0              # dimensionless time at the last step's start
         self.t_step_end = 0.0                # dimensionless time reached by the steps
@@ -119,6 +133,8 @@ class Solver:
         if self.status == "failed":
             raise SolverError(f"the solver failed earlier: {self.message}")
         tau = t / self.cone.T_sc
+        if self.closed_form:
+            return self._closed_form_snapshot(tau)
         if self.step is not None and tau < self.t_step_start * (1 - 1e-14):
             raise ValueError(f"t = {t} s lies before the last step (t >= "
                              f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
@@ -199,6 +215,21 @@ class Solver:
         B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
         return Snapshot(self.cone, self.tables, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
                         B_sing, k.f, self.system.K_alpha @ y[:N], self.gamma)
+
+    def _closed_form_snapshot(self, tau: float) -> Snapshot:
+        """Rigid cone a = 4t/pi, B = 8a/pi^2 (3.43); quasi-static b under that load."""
+        N = self.n_modes
+        zero = np.zeros(N)
+        if tau >= math.pi / 4:
+            return Snapshot(self.cone, self.tables, tau, 2, 1.0, 0.0, zero, zero, zero, 0.0,
+                            self.tables.hydro.f1, zero, self.gamma)
+        a = 4.0 * tau / math.pi
+        b = zero
+        if self.model == "quasistatic":
+            b = quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a)
+        f_a = self.tables.hydro.f(a)
+        return Snapshot(self.cone, self.tables, tau, 1, a, 4.0 / math.pi, b, zero, zero,
+                        8.0 * a / math.pi**2, f_a, self.system.K_alpha @ b, self.gamma)
 
     # ------------------------------------------------------------ structure
     def strain_operators(self, x_rel) -> dict:
