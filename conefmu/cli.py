@@ -190,9 +190,9 @@ SUBCOMMANDS: dict[str, tuple[Callable[[argparse.ArgumentParser], None],
 
 def _register_demo():
     from conefmu.demo import add_demo_arguments, cmd_demo
-    SUBCOMMANDS["demo"] = (add_demo_arguments, cmd_demo,
-                           "build the FMU, run it through fmpy for case 2 at V = 12 m/s and "
-                           "compare with the model: out/demo.csv and plots")
+    text = ("build the FMU, run it through fmpy for case 2 at V = 12 m/s and compare with "
+            "the model: out/demo.csv and plots")
+    SUBCOMMANDS["demo"] = (add_demo_arguments, cmd_demo, text)
 
 
 _register_demo()

@@ -20,7 +20,11 @@ import numpy as np
 
 from ._version import __version__
 
-__all__ = ["cache_dir", "load_or_build"]
+__all__ = ["cache_dir", "load_or_build", "TABLE_FORMAT"]
+
+# Part of every file name: bump it whenever the content of a table changes, so that tables
+# written by older code in the same package version are not reused.
+TABLE_FORMAT = "t1"
 
 
 def cache_dir() -> Path:
@@ -34,8 +38,10 @@ def cache_dir() -> Path:
     return base / __version__
 
 
-def load_or_build(name: str, key: str, build) -> dict:
-    """The arrays stored under (name, key), built by `build()` -> dict of arrays if absent."""
+def load_or_build(name: str, key: str, build, required=()) -> dict:
+    """The arrays stored under (name, key), built by `build()` -> dict of arrays if absent;
+    a file lacking one of the `required` arrays counts as corrupt."""
+    key = f"{key}-{TABLE_FORMAT}"
     path = cache_dir() / f"{name}-{key}.npz"
     if os.environ.get("CONEFMU_NO_DISK_CACHE"):
         return build()
@@ -43,6 +49,9 @@ def load_or_build(name: str, key: str, build) -> dict:
         try:
             with np.load(path, allow_pickle=False) as data:
                 arrays = {k: data[k] for k in data.files}
+            missing = [k for k in required if k not in arrays]
+            if missing:
+                raise ValueError(f"missing arrays {missing}")
             if arrays.get("_key", np.array("")).item() == key:
                 arrays.pop("_key")
                 return arrays

@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import optimize, special
+from scipy import special
 
 from .quadrature import gauss_panels, graded_breaks
 
@@ -63,6 +63,7 @@ def _dispersion(lam):
 
 def plate_eigenvalues(n_modes: int) -> np.ndarray:
     """lambda_1..lambda_N of (3.1); lambda_n -> (n + 1/2) pi for large n."""
+    from scipy import optimize      # lazy: scipy.optimize costs ~0.3 s to import
     lam = []
     # Roots are about pi apart and close to (n + 1/2) pi: bracket each one on a fine scan.
     grid = np.arange(1.0, (n_modes + 2) * np.pi, 0.05)

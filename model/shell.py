@@ -86,17 +86,23 @@ class ModeIntegrals:
         self.C = -(1 - nu) / 2 * i1_1[:, 0] + (1 + nu) / 2 * i0_1[:, 0]
 
     @staticmethod
-    def _integrals(modes, x, v, wv):
+    def _integrals(modes, x, v, wv, chunk_doubles: int = 2_000_000):
         # Panels in v keep the quadrature accurate for high modes (psi oscillates in s).
         n_pan = max(1, int(np.ceil(modes.lam[-1] / 8.0)))
         edges = np.linspace(0.0, 1.0, n_pan + 1)
         vv = (edges[:-1, None] + (edges[1:] - edges[:-1])[:, None] * v).ravel()
         ww = ((edges[1:] - edges[:-1])[:, None] * wv).ravel()
-        s = x[:, None] * vv**4                               # (X, G)
-        jac = 4.0 * x[:, None] * vv**3 * ww
-        psi = modes.psi(s)                                   # (N, X, G)
-        I0 = np.einsum("nxg,xg->nx", psi, jac)
-        I1 = np.einsum("nxg,xg->nx", psi, jac / np.maximum(s, 1e-300) ** 2)
+        I0 = np.empty((modes.n_modes, len(x)))
+        I1 = np.empty_like(I0)
+        # Points in chunks: psi at all nodes is N x X x G doubles, too much for fine grids.
+        step = max(1, chunk_doubles // (modes.n_modes * len(vv)))
+        for i in range(0, len(x), step):
+            xs = x[i:i + step]
+            s = xs[:, None] * vv**4                          # (X, G)
+            jac = 4.0 * xs[:, None] * vv**3 * ww
+            psi = modes.psi(s)                               # (N, X, G)
+            I0[:, i:i + step] = np.einsum("nxg,xg->nx", psi, jac)
+            I1[:, i:i + step] = np.einsum("nxg,xg->nx", psi, jac / np.maximum(s, 1e-300) ** 2)
         return I0, I1
 
     def u(self):

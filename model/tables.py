@@ -54,7 +54,8 @@ def _hydro(n_modes: int) -> HydroTables:
         h = HydroTables(modes)
         return {"lam": modes.lam, "A": modes.A, "breaks": h.interp.breaks,
                 "coef": h.interp.coef, "S_breaks": h.S_breaks, "f_breaks": h.f_breaks}
-    d = load_or_build("hydro", f"N{n_modes}", build)
+    d = load_or_build("hydro", f"N{n_modes}", build,
+                      required=("lam", "A", "breaks", "coef", "S_breaks", "f_breaks"))
     modes = PlateModes(n_modes, lam=d["lam"], amplitude=d["A"])
     return HydroTables(modes, d["breaks"], d["coef"], d["S_breaks"], d["f_breaks"])
 
@@ -63,7 +64,7 @@ def _hydro(n_modes: int) -> HydroTables:
 def _tables(n_modes: int, nu: float) -> Tables:
     hydro = _hydro(n_modes)
     T = load_or_build("shell", f"N{n_modes}-nu{nu!r}",
-                      lambda: {"T": stiffness_T(hydro.modes, nu)})["T"]
+                      lambda: {"T": stiffness_T(hydro.modes, nu)}, required=("T",))["T"]
     return Tables(n_modes, nu, hydro.modes, hydro, T)
 
 

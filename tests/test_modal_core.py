@@ -36,12 +36,12 @@ import model
 from model import Cone, frequencies, get_tables, modal_basis, regime, time_ratio
 from model import tables as tables_module
 from model.cache import cache_dir
-from model.hydro import _spherical_parts
+from model.hydro import HydroTables, _spherical_parts
 from model.modes import PlateModes
-from model.shell import ModeIntegrals
+from model.shell import ModeIntegrals, stiffness_T
 
 DEG = math.pi / 180.0
-TINY_BETA = 1e-9          # Cone needs beta > 0: this is the plate limit (delta ~ 1e-17)
+TINY_BETA = 1e-9          # Cone needs beta > 0: the plate limit (case 2: delta ~ 1e-13)
 
 
 def _clear_memory_caches():
@@ -314,7 +314,7 @@ def test_orthonormality_N100():
         pair = PlateModes(2, lam=modes.lam[[n - 1, m - 1]], amplitude=modes.A[[n - 1, m - 1]])
         lam = max(pair.lam)
         pts = np.linspace(0.0, 1.0, int(lam // 3) + 2)[1:-1]
-        val = integrate.quad(lambda r, p=pair: p.psi(r)[0] * p.psi(r)[1] * r, 0.0, 1.0,
+        val = integrate.quad(lambda r, p=pair: np.prod(p.psi(r)) * r, 0.0, 1.0,
                              points=pts, limit=500, epsabs=1e-14, epsrel=1e-13)[0]
         assert abs(val - (n == m)) <= 1e-10, (n, m, val)
 
@@ -564,9 +564,8 @@ def test_get_tables_returns_the_same_object():
 
 
 def _reference_arrays(n_modes=12, nu=0.3):
+    """lam, S(1), T built directly, bypassing every cache."""
     modes = PlateModes(n_modes)
-    from model.hydro import HydroTables
-    from model.shell import stiffness_T
     return modes.lam, HydroTables(modes).S1, stiffness_T(modes, nu)
 
 
@@ -587,7 +586,8 @@ def test_disk_cache_file_created_and_reused(tmp_path, monkeypatch):
     folder = cache_dir()
     assert folder.parent == tmp_path and folder.name == model.__version__
     files = sorted(p.name for p in folder.iterdir())
-    assert files == ["hydro-N12.npz", "shell-N12-nu0.3.npz"], files
+    from model.cache import TABLE_FORMAT
+    assert files == [f"hydro-N12-{TABLE_FORMAT}.npz", f"shell-N12-nu0.3-{TABLE_FORMAT}.npz"], files
     _assert_correct(t1, ref)
     _clear_memory_caches()
     with warnings.catch_warnings():
