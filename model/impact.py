@@ -128,6 +128,16 @@ class ImpactSystem:
         J -= np.outer(F, grad_adot) / k.adot**2
         return J
 
+    def typical_scales(self):
+        """Estimates of the largest |b| and |q| of the run, from the quasi-static response
+        (one linear solve per sample of a): the absolute floor of the error scale, so that
+        early steps, where b is still tiny, are not held to a tolerance relative to it."""
+        from .reference import quasi_static_b
+        a = np.linspace(0.2, 1.0, 5)
+        b = quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a)
+        f = self.hydro.at_many(a)[3]
+        return float(np.abs(b).max()), float(self.gamma * np.abs(f).max())
+
     # ----------------------------------------------------------- derived
     def time(self, a: float, b: np.ndarray) -> float:
         """t(a) from the Wagner condition (3.20)."""
