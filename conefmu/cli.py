@@ -198,6 +198,16 @@ def _register_demo():
 _register_demo()
 
 
+def _register_simulate():
+    from conefmu.cli_simulate import add_simulate_arguments, cmd_simulate
+    text = ("run one water entry (default case 2, V = 12 m/s): CSV of t, a, F, b_n and gauge "
+            "strains (out/simulate.csv); --plot DIR for the paper's figures 6-12")
+    SUBCOMMANDS["simulate"] = (add_simulate_arguments, cmd_simulate, text)
+
+
+_register_simulate()
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="conefmu",

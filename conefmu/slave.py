@@ -38,7 +38,7 @@ class ConeFMUBase(FmiSlave):
         self.h, self.beta, self.V, self.R = c.h, c.beta, c.V, c.R
         self.E, self.rho_s, self.nu, self.rho = c.E, c.rho_s, c.nu, c.rho
         self.N = min(20, self.n_max)
-        self.tolerance = 1e-8
+        self.tolerance = model.integrators.DEFAULT_RTOL
         self._gauges = list(GAUGE_DEFAULTS)
         par = self.parameter
         par("h", unit="m", min=1e-6, max=1.0, description="shell thickness (h < R)")

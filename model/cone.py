@@ -8,30 +8,60 @@ area scale R^2 gives rho V^2 R^2 / sin(beta), not the printed rho V^2 R^2 of (3.
 from __future__ import annotations
 
 import math
+import numbers
 import warnings
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
-__all__ = ["Cone", "check_positive_int"]
+import numpy as np
+
+__all__ = ["Cone", "check_positive_int", "check_real"]
 
 BETA_MAX = math.radians(30.0)
 
 
-def _check_finite_positive(name: str, value: float, unit: str) -> None:
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise TypeError(f"{name} must be a real number in {unit}, got {value!r}")
+def check_real(name: str, value, allowed: str = "") -> float:
+    """`value` as a float if it is a real number: int, float, a numpy real scalar or a 0-d real
+    array; never a bool (True is not 1 m/s). TypeError naming `name` and `allowed` otherwise."""
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        return float(value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        where = f" {allowed}" if allowed else ""
+        raise TypeError(f"{name} must be a real number{where}, got {value!r} "
+                        f"({type(value).__name__})")
+    return float(value)
+
+
+def _check_finite_positive(name: str, value, unit: str) -> float:
+    value = check_real(name, value, f"> 0 {unit}")
     if not math.isfinite(value) or value <= 0.0:
         raise ValueError(f"{name} must be finite and > 0 {unit}, got {value!r}")
+    return value
 
 
 def check_positive_int(name: str, value, low: int = 1, high: int | None = None) -> int:
-    """Validate an integer count such as the number of modes; return it as int."""
-    if isinstance(value, bool) or not float(value).is_integer():
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+    """Validate an integer count such as the number of modes; return it as int.
+
+    Accepts ints, numpy integers and integral floats (20.0); rejects bools, strings, NaN."""
+    allowed = f"{low}..{high}" if high is not None else f">= {low}"
+    if isinstance(value, np.ndarray) and value.ndim == 0:
+        value = value[()]
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be an integer in {allowed}, got {value!r} "
+                        f"({type(value).__name__})")
+    if not float(value).is_integer():
+        raise ValueError(f"{name} must be an integer in {allowed}, got {value!r}")
     value = int(value)
     if value < low or (high is not None and value > high):
-        allowed = f"{low}..{high}" if high is not None else f">= {low}"
         raise ValueError(f"{name} must be in {allowed}, got {value}")
     return value
+
+
+_UNITS = {"h": "m", "beta": "rad", "V": "m/s", "R": "m", "E": "Pa", "rho_s": "kg/m^3",
+          "rho": "kg/m^3"}
+# Derived groups that must come out as finite positive floats (inputs many decades apart can
+# overflow or underflow them, e.g. V = 1e200 m/s).
+_DERIVED = ("alpha", "gamma", "delta", "T_sc", "w_scale", "p_scale", "F_scale",
+            "strain_scale", "omega_scale")
 
 
 @dataclass(frozen=True)
@@ -60,15 +90,16 @@ class Cone:
     """density of the liquid [kg/m^3], > 0"""
 
     def __post_init__(self):
-        _check_finite_positive("h", self.h, "m")
-        _check_finite_positive("beta", self.beta, "rad")
-        _check_finite_positive("V", self.V, "m/s")
-        _check_finite_positive("R", self.R, "m")
-        _check_finite_positive("E", self.E, "Pa")
-        _check_finite_positive("rho_s", self.rho_s, "kg/m^3")
-        _check_finite_positive("rho", self.rho, "kg/m^3")
-        if not isinstance(self.nu, (int, float)) or not (0.0 < self.nu < 0.5):
+        for f in fields(self):
+            if f.name == "nu":
+                continue
+            object.__setattr__(self, f.name,
+                               _check_finite_positive(f.name, getattr(self, f.name),
+                                                      _UNITS[f.name]))
+        nu = check_real("nu", self.nu, "in (0, 0.5)")
+        if not (0.0 < nu < 0.5):
             raise ValueError(f"nu must be in (0, 0.5), got {self.nu!r}")
+        object.__setattr__(self, "nu", nu)
         if self.beta > BETA_MAX * (1 + 1e-12):
             raise ValueError(
                 f"beta must be in (0, {BETA_MAX:.6f}] rad, i.e. (0, 30] deg, got {self.beta!r} rad "
@@ -76,6 +107,17 @@ class Cone:
             )
         if self.h >= self.R:
             raise ValueError(f"h must be smaller than R = {self.R} m, got h = {self.h} m")
+        for name in _DERIVED:
+            try:
+                value = getattr(self, name)
+            except (OverflowError, ZeroDivisionError, ValueError):
+                value = math.inf
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(
+                    f"the inputs are too far apart in magnitude: the derived group {name} = "
+                    f"{value!r} is not a finite number > 0 (h = {self.h!r} m, beta = "
+                    f"{self.beta!r} rad, V = {self.V!r} m/s, R = {self.R!r} m, E = {self.E!r} Pa, "
+                    f"rho_s = {self.rho_s!r} kg/m^3, nu = {self.nu!r}, rho = {self.rho!r} kg/m^3)")
         # The Wagner model assumes a small deadrise angle and the shell theory a thin wall.
         if self.beta > math.radians(20.0):
             warnings.warn(

@@ -64,7 +64,7 @@ class ImpactSystem:
         bdot = np.linalg.solve(M, q - g * f)
         num = 1.0 - Q @ bdot
         den = 0.25 * math.pi + dQ @ b
-        if not (num > 0.0 and math.isfinite(num * den)) or (check and not den > 0.0):
+        if check and not (num > 0.0 and den > 0.0 and math.isfinite(num * den)):
             self._breakdown(a, b, Q, num, den)
         k = Kinematics()
         k.a, k.b, k.q, k.bdot, k.Q, k.dQ, k.S, k.f = a, b, q, bdot, Q, dQ, S, f
@@ -84,14 +84,20 @@ class ImpactSystem:
         raise WagnerBreakdown(
             "Wagner condition (3.37) broke down during the impact stage at a/R = "
             f"{a:.6f}, dimensionless t = {t:.6g}: {' and '.join(which) or 'non-finite'} is not "
-            "positive (the shell is too flexible for this entry speed; the contact-line speed "
-            "becomes infinite or negative)", a, t)
+            "positive: the contact-line speed becomes infinite or negative (the shell is too "
+            "flexible for this entry speed; with a fixed-step method, an unstable step size "
+            "can do the same: try a smaller da)", a, t)
 
     def rhs(self, a: float, y: np.ndarray) -> np.ndarray:
         """dy/da = (dy/dt) den / num: smooth where den crosses 0, so the stepper cannot
         detect that; the solver checks den at every accepted step instead."""
         self.nfev += 1
         k = self.kinematics(a, y, check=False)
+        if not (k.num > 0.0 and math.isfinite(k.num * k.den)):
+            # A trial state past a' = 0: NaN makes adaptive steppers reject the step and
+            # shrink it; whether the Wagner condition really fails is judged on accepted
+            # states only (Solver._take_step).
+            return np.full_like(y, np.nan)
         out = np.empty_like(y)
         out[:self.N] = k.bdot / k.adot
         out[self.N:] = -(self.K_alpha @ k.b) / k.adot
@@ -107,12 +113,11 @@ class ImpactSystem:
         bdot = np.linalg.solve(M, (q - g * f)[..., None])[..., 0]
         num = 1.0 - (Q * bdot).sum(axis=1)
         den = 0.25 * math.pi + (dQ * b).sum(axis=1)
-        bad = ~((num > 0) & np.isfinite(num * den))
-        if np.any(bad):
-            i = int(np.argmax(bad))
-            self._breakdown(a[i], b[i], Q[i], num[i], den[i])
         adot = (num / den)[:, None]
-        return np.concatenate([bdot / adot, -(b @ self.K_alpha.T) / adot], axis=1)
+        out = np.concatenate([bdot / adot, -(b @ self.K_alpha.T) / adot], axis=1)
+        bad = ~((num > 0) & np.isfinite(num * den))
+        out[bad] = np.nan                     # see rhs: the stepper rejects such a step
+        return out
 
     def jacobian(self, a: float, y: np.ndarray) -> np.ndarray:
         """d(dy/da)/dy: the linear part L / a' plus the rank-one term from a'(y)."""

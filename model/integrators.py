@@ -16,12 +16,52 @@ where the caller wants output, so results do not depend on the output grid.
 from __future__ import annotations
 
 import numpy as np
-from scipy import integrate
 from scipy.linalg import lu_factor, lu_solve
 
-__all__ = ["METHODS", "Step", "make_stepper", "DEFAULT_METHOD"]
+from .cone import check_real
+
+__all__ = ["METHODS", "Step", "make_stepper", "DEFAULT_METHOD", "check_options",
+           "RTOL_RANGE", "ATOL_RANGE", "DA_RANGE"]
 
 DEFAULT_METHOD = "radau"
+# 1e-9: the force, which weighs the high modes by lambda^4 / alpha through b'', then agrees
+# with the paper's converged RK4 to ~4e-8; the deflection is then good to ~1e-10.
+DEFAULT_RTOL = 1e-9
+RTOL_RANGE = (1e-13, 1e-1)     # rtol in [1e-13, 0.1)
+ATOL_RANGE = (0.0, 1e-1)       # atol in (0, 0.1): b and q are O(1e-3 .. 1) in the paper's scales
+DA_RANGE = (1e-7, 1e-1)        # da in [1e-7, 0.1]: at most 1e7 RK4 steps
+
+
+def check_rtol(rtol) -> float:
+    lo, hi = RTOL_RANGE
+    value = check_real("rtol", rtol, f"in [{lo:g}, {hi:g})")
+    if not (lo <= value < hi):
+        raise ValueError(f"rtol must be in [{lo:g}, {hi:g}), got {rtol!r}")
+    return value
+
+
+def check_atol(atol) -> float | None:
+    """None (the default rtol * 1e-3) or a float in ATOL_RANGE."""
+    if atol is None:
+        return None
+    lo, hi = ATOL_RANGE
+    value = check_real("atol", atol, f"in ({lo:g}, {hi:g}) or None")
+    if not (lo < value < hi):
+        raise ValueError(f"atol must be None or in ({lo:g}, {hi:g}), got {atol!r}")
+    return value
+
+
+def check_da(da) -> float:
+    lo, hi = DA_RANGE
+    value = check_real("da", da, f"in [{lo:g}, {hi:g}]")
+    if not (lo <= value <= hi):
+        raise ValueError(f"da must be in [{lo:g}, {hi:g}], got {da!r}")
+    return value
+
+
+def check_options(rtol=DEFAULT_RTOL, atol=None, da=1e-4) -> dict:
+    """The stepper options, validated whichever method will use them."""
+    return dict(rtol=check_rtol(rtol), atol=check_atol(atol), da=check_da(da))
 
 
 class Step:
@@ -57,8 +97,7 @@ class RK4:
     """Classical fourth-order Runge-Kutta at a fixed step da (the last step lands on a = 1)."""
 
     def __init__(self, system, y0, da: float = 1e-4, **_):
-        if not (0.0 < da <= 0.1):
-            raise ValueError(f"da must be in (0, 0.1], got {da!r}")
+        da = check_da(da)
         self.sys = system
         self.n_steps = int(np.ceil(1.0 / da - 1e-9))
         self.k_step = 0
@@ -104,14 +143,18 @@ _NEWTON_MAXITER = 6
 class Radau5:
     """Adaptive Radau IIA of order 5 in a, with the analytic Jacobian and batched stages."""
 
-    def __init__(self, system, y0, rtol: float = 1e-8, atol: float | None = None,
+    def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
                  first_step: float = 1e-3, **_):
-        if not (1e-13 <= rtol < 1e-1):
-            raise ValueError(f"rtol must be in [1e-13, 0.1), got {rtol!r}")
+        rtol, atol = check_rtol(rtol), check_atol(atol)
         self.sys = system
         self.rtol = rtol
-        # b and q are O(1e-3 .. 1) in the paper's scales; atol keeps zero components controlled.
-        self.atol = rtol * 1e-3 if atol is None else atol
+        # Absolute floors per block: rtol times the expected size of b and q over the run
+        # (or the caller's atol for both), see _scale.
+        if atol is None:
+            b_typ, q_typ = system.typical_scales()
+            self.atol_blocks = (rtol * max(b_typ, 1e-12), rtol * max(q_typ, 1e-12))
+        else:
+            self.atol_blocks = (atol, atol)
         self.a, self.y = 0.0, np.array(y0, float)
         self.f = system.rhs(0.0, self.y)
         self.h = first_step
@@ -139,6 +182,8 @@ class Radau5:
         ch = a + h * _C
         for k in range(_NEWTON_MAXITER):
             F = self.sys.rhs_many(ch, y + Z)
+            if not np.all(np.isfinite(F)):
+                return False, Z, None
             f_r = F.T @ _TI[0] - _MU_REAL / h * W[0]
             f_c = F.T @ (_TI[1] + 1j * _TI[2]) - _MU_COMPLEX / h * (W[1] + 1j * W[2])
             d_r = lu_solve(lu_r, f_r)
@@ -152,6 +197,7 @@ class Radau5:
                     return False, Z, rate
             W = W + dW
             Z = _T @ W
+            self._n_iter = k + 1
             if dW_norm == 0 or (rate is not None and rate / (1 - rate) * dW_norm <
                                 self.newton_tol):
                 return True, Z, rate
@@ -167,6 +213,7 @@ class Radau5:
             self.J = self.sys.jacobian(a, y)
             self.jac_fresh = True
         last_error = None
+        self._n_iter = 0
         while True:
             if h < 1e-14:
                 raise last_error or ArithmeticError(f"Radau step size underflow at a = {a:.6g}")
@@ -177,7 +224,7 @@ class Radau5:
             try:
                 ok, Z, rate = self._newton(h, Z0, scale)
             except ArithmeticError as exc:
-                ok, Z, rate = False, None, None         # a stage left the admissible region
+                ok, Z, rate = False, None, None
                 last_error = exc
             if not ok:
                 if not self.jac_fresh:
@@ -198,8 +245,10 @@ class Radau5:
             if err_norm > 1:
                 # Hairer's refinement for the first rejected step: damp the stiff error part.
                 try:
-                    err = lu_solve(lu_r, self.sys.rhs(a, y + err) + ZE)
-                    err_norm = np.sqrt(np.mean((err / scale) ** 2))
+                    err2 = lu_solve(lu_r, self.sys.rhs(a, y + err) + ZE)
+                    if np.all(np.isfinite(err2)):
+                        err = err2
+                        err_norm = np.sqrt(np.mean((err / scale) ** 2))
                 except ArithmeticError:
                     pass
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + 4)
@@ -218,8 +267,8 @@ class Radau5:
         self.a, self.y = a1, y1
         self.f = self.sys.rhs(a1, y1)
         self.nsteps += 1
-        # Keep the Jacobian while Newton converges fast; refresh it otherwise.
-        if rate is None or rate > 1e-3:
+        # Keep the Jacobian while Newton converges fast (scipy's rule); refresh it otherwise.
+        if self._n_iter > 2 and (rate is None or rate > 1e-3):
             self.J = self.sys.jacobian(a1, y1)
             self.jac_fresh = True
             self.LU = None
@@ -240,8 +289,8 @@ class Radau5:
         sb = max(np.abs(y0[:n]).max(), np.abs(y1[:n]).max())
         sq = max(np.abs(y0[n:]).max(), np.abs(y1[n:]).max())
         scale = np.empty(self.n)
-        scale[:n] = self.atol + self.rtol * sb
-        scale[n:] = self.atol + self.rtol * sq
+        scale[:n] = max(self.atol_blocks[0], self.rtol * sb)
+        scale[n:] = max(self.atol_blocks[1], self.rtol * sq)
         return scale
 
     def _extrapolate(self, h):
@@ -255,10 +304,11 @@ class Radau5:
 class ScipyStepper:
     """scipy.integrate's OdeSolver classes, stepping in a from 0 to 1."""
 
-    def __init__(self, system, y0, method: str, rtol: float = 1e-8, atol=None, **_):
-        if not (1e-13 <= rtol < 1e-1):
-            raise ValueError(f"rtol must be in [1e-13, 0.1), got {rtol!r}")
-        cls = integrate._ivp.ivp.METHODS[method]
+    def __init__(self, system, y0, method: str, rtol: float = DEFAULT_RTOL, atol=None, **_):
+        rtol, atol = check_rtol(rtol), check_atol(atol)
+        # Lazy: scipy.integrate costs ~0.25 s to import, which an FMU pays at instantiation.
+        import scipy.integrate
+        cls = getattr(scipy.integrate, method)      # the public OdeSolver classes
         kw = {}
         if method in ("Radau", "BDF", "LSODA"):
             kw["jac"] = system.jacobian
@@ -291,6 +341,6 @@ METHODS = {
 
 
 def make_stepper(method: str, system, y0, **options):
-    if method not in METHODS:
+    if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
     return METHODS[method](system, y0, **options)

@@ -10,13 +10,14 @@ fields of time and position (T, X), modal amplitudes (T, N) in metres.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import special
 
 from ._version import __version__
-from .cone import Cone
+from .cone import Cone, check_positive_int, check_real
 from .solver import W_MAX_POINTS, Solver
 
 __all__ = ["simulate", "Result", "default_times", "UNITS"]
@@ -26,30 +27,84 @@ UNITS = {"t": "s", "a": "m", "adot": "m/s", "b": "m", "bdot": "m/s", "F": "N",
 
 
 def default_times(cone: Cone, t_end: float | None = None, n: int = 601) -> np.ndarray:
-    t_end = 3.0 * cone.T_sc if t_end is None else t_end
+    t_end = 3.0 * cone.T_sc if t_end is None else _check_t_end(t_end)
+    n = check_positive_int("n", n, 1)
     return np.linspace(0.0, t_end, n)
 
 
+def _check_t_end(t_end) -> float:
+    value = check_real("t_end", t_end, "(a finite time > 0 s)")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"t_end must be a finite time > 0 s, got {t_end!r}")
+    return value
+
+
+def _real_array(name: str, values, allowed: str) -> np.ndarray:
+    """values as a float array; TypeError for bools, strings, complex or other non-reals."""
+    raw = values if isinstance(values, np.ndarray) else np.asarray(values, dtype=object)
+    kind = raw.dtype.kind
+    if kind == "O":
+        flat = raw.reshape(-1)
+        for i, v in enumerate(flat):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, numbers.Real):
+                raise TypeError(f"{name} must hold real numbers {allowed}, got {name}[{i}] = "
+                                f"{v!r} ({type(v).__name__})")
+    elif kind not in "iuf":
+        raise TypeError(f"{name} must hold real numbers {allowed}, got an array of dtype "
+                        f"{raw.dtype}: {values!r}")
+    return raw.astype(float)
+
+
+def _first_bad(values: np.ndarray, bad: np.ndarray) -> str:
+    i = int(np.flatnonzero(bad)[0])
+    return f"{float(values.reshape(-1)[i])!r} at index {i}"
+
+
 def _check_times(t_end, t_eval):
-    t_eval = np.asarray(t_eval, dtype=float)
+    t_eval = _real_array("t_eval", t_eval, "(times >= 0 s)")
     if t_eval.ndim != 1 or t_eval.size == 0:
-        raise ValueError("t_eval must be a non-empty 1-D array of times in s")
-    if not np.all(np.isfinite(t_eval)) or np.any(t_eval < 0):
-        raise ValueError("t_eval must hold finite times >= 0 s")
+        raise ValueError("t_eval must be a non-empty 1-D array of times in s, got shape "
+                         f"{t_eval.shape}")
+    bad = ~np.isfinite(t_eval) | ~(t_eval >= 0)
+    if np.any(bad):
+        raise ValueError(f"t_eval must hold finite times >= 0 s, got {_first_bad(t_eval, bad)}")
     if np.any(np.diff(t_eval) < 0):
-        raise ValueError("t_eval must be sorted in increasing order")
+        i = int(np.flatnonzero(np.diff(t_eval) < 0)[0])
+        raise ValueError("t_eval must be sorted in increasing order, got t_eval[%d] = %r > "
+                         "t_eval[%d] = %r" % (i, float(t_eval[i]), i + 1, float(t_eval[i + 1])))
     if t_end is not None and t_eval[-1] > t_end * (1 + 1e-12):
-        raise ValueError(f"t_eval runs past t_end = {t_end} s")
+        raise ValueError(f"t_eval must lie in [0, t_end] = [0, {t_end}] s, got t_eval[-1] = "
+                         f"{float(t_eval[-1])!r}")
     return t_eval
+
+
+def _check_positions(name: str, values, R: float, include_zero: bool) -> np.ndarray:
+    """Positions along the generator or radii in m: a scalar or a 1-D array within [0, R]
+    (or (0, R]), returned as a 1-D float array."""
+    interval = f"[0, R] = [0, {R}] m" if include_zero else f"(0, R] = (0, {R}] m"
+    x = np.atleast_1d(_real_array(name, values, f"in {interval}"))
+    if x.ndim != 1:
+        raise ValueError(f"{name} must be a number or a 1-D array in {interval}, got shape "
+                         f"{x.shape}")
+    low_bad = ~(x >= 0) if include_zero else ~(x > 0)
+    bad = ~np.isfinite(x) | low_bad | (x > R * (1 + 1e-12))
+    if np.any(bad):
+        raise ValueError(f"{name} must lie in {interval}, got {_first_bad(x, bad)}")
+    return x
 
 
 def simulate(cone: Cone, n_modes: int = 20, t_end: float | None = None, t_eval=None,
              method: str | None = None, model: str = "shell", **options) -> "Result":
     """Run the water entry of `cone` and sample it at `t_eval` [s] (default: 601 points up to
-    t_end, which defaults to 3 T_sc). `method` and `options` go to `Solver`."""
-    if t_end is not None and not (isinstance(t_end, (int, float)) and math.isfinite(t_end)
-                                  and t_end > 0):
-        raise ValueError(f"t_end must be a finite time > 0 s, got {t_end!r}")
+    t_end, which defaults to 3 T_sc). `method` and `options` go to `Solver`.
+
+    Raises ValueError or TypeError for an invalid input (the message names the parameter,
+    its value and the allowed range), WagnerBreakdown if the Wagner condition fails during the
+    impact stage and SolverError if the integration fails."""
+    if not isinstance(cone, Cone):
+        raise TypeError(f"cone must be a model.Cone, got {type(cone).__name__}")
+    if t_end is not None:
+        t_end = _check_t_end(t_end)
     t_eval = _check_times(t_end, default_times(cone, t_end) if t_eval is None else t_eval)
     kwargs = dict(options)
     if method is not None:
@@ -91,22 +146,19 @@ class Result:
 
     def w(self, x) -> np.ndarray:
         """Normal deflection w(x, t) [m] (positive up), shape (T, X)."""
-        x = np.atleast_1d(np.asarray(x, dtype=float))
-        if np.any(~np.isfinite(x)) or np.any(x < 0) or np.any(x > self.cone.R * (1 + 1e-12)):
-            raise ValueError(f"x must lie in [0, R] = [0, {self.cone.R}] m")
+        x = _check_positions("x", x, self.cone.R, include_zero=True)
         return self.b @ self.tables.modes.psi(np.minimum(x / self.cone.R, 1.0))
 
     def w_max(self, n_points: int = W_MAX_POINTS) -> np.ndarray:
         """Largest |w| over the shell at each time [m], shape (T,)."""
+        n_points = check_positive_int("n_points", n_points, 2)
         x = np.linspace(0.0, self.cone.R, n_points)
         return np.abs(self.w(x)).max(axis=1)
 
     def strains(self, x) -> dict:
         """Physical strains (tension positive) at x [m] along the generator, each (T, X):
         xx_inner, xx_outer, tt_inner, tt_outer, and the membrane/bending parts (2.20)."""
-        x = np.atleast_1d(np.asarray(x, dtype=float))
-        if np.any(~np.isfinite(x)) or np.any(x <= 0) or np.any(x > self.cone.R * (1 + 1e-12)):
-            raise ValueError(f"x must lie in (0, R] = (0, {self.cone.R}] m")
+        x = _check_positions("x", x, self.cone.R, include_zero=False)
         ops = self.solver.strain_operators(np.minimum(x / self.cone.R, 1.0))
         return {k: self.b @ v for k, v in ops.items()}
 
@@ -117,11 +169,9 @@ class Result:
         'improved' (3.41): singular term plus the series of p~_n (3.42); 'series' (3.33): the
         plain modal series (slow near the contact line); 'rigid' (3.43): the rigid cone's
         pressure at the same wetted radius a."""
-        if method not in ("improved", "series", "rigid"):
+        if not isinstance(method, str) or method not in ("improved", "series", "rigid"):
             raise ValueError(f"method must be 'improved', 'series' or 'rigid', got {method!r}")
-        r = np.atleast_1d(np.asarray(r, dtype=float))
-        if np.any(~np.isfinite(r)) or np.any(r < 0) or np.any(r > self.cone.R * (1 + 1e-12)):
-            raise ValueError(f"r must lie in [0, R] = [0, {self.cone.R}] m")
+        r = _check_positions("r", r, self.cone.R, include_zero=True)
         rr = np.minimum(r / self.cone.R, 1.0)
         a = self.a / self.cone.R
         B = self._dimless("B")
@@ -134,12 +184,13 @@ class Result:
         p_n = self._p_n()
         psi = self.tables.modes.psi(rr)
         if method == "series":
-            p = p_n @ psi
-        else:
-            Q = self.tables.hydro.Q(np.minimum(a, 1.0))
-            p_tilde = p_n - (a * B)[:, None] * Q
-            p = B[:, None] * singular + p_tilde @ psi
-        # p = 0 on the dry part during the impact stage
+            # (3.33) as printed, over the whole cone: its non-zero values on the dry part
+            # are the truncation error the paper shows in fig. 11.
+            return (p_n @ psi) * self.cone.p_scale
+        Q = self.tables.hydro.Q(np.minimum(a, 1.0))
+        p_tilde = p_n - (a * B)[:, None] * Q
+        p = B[:, None] * singular + p_tilde @ psi
+        # (3.41) holds on the wetted disc; p = 0 on the dry part during the impact stage
         p = np.where((self.stage[:, None] == 1) & ~inside, 0.0, p)
         return p * self.cone.p_scale
 

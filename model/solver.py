@@ -15,9 +15,9 @@ import copy
 import math
 
 import numpy as np
-from .cone import Cone, check_positive_int
+from .cone import Cone, check_positive_int, check_real
 from .impact import ImpactSystem, WagnerBreakdown
-from .integrators import DEFAULT_METHOD, METHODS, make_stepper
+from .integrators import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, check_options, make_stepper
 from .penetration import Penetration
 from .reference import quasi_static_b
 from .shell import ModeIntegrals
@@ -72,22 +72,24 @@ class Solver:
     """
 
     def __init__(self, cone: Cone, n_modes: int = 20, method: str = DEFAULT_METHOD,
-                 rtol: float = 1e-8, atol: float | None = None, da: float = 1e-4,
+                 rtol: float = DEFAULT_RTOL, atol: float | None = None, da: float = 1e-4,
                  model: str = "shell"):
         if not isinstance(cone, Cone):
             raise TypeError(f"cone must be a model.Cone, got {type(cone).__name__}")
         self.n_modes = check_positive_int("n_modes", n_modes, 1, N_MAX)
-        if method not in METHODS:
+        if not isinstance(method, str) or method not in METHODS:
             raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
-        if model not in MODELS:
+        if not isinstance(model, str) or model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        options = check_options(rtol=rtol, atol=atol, da=da)     # all, whichever method
         self.cone, self.method, self.model = cone, method, model
         self.tables = get_tables(self.n_modes, cone.nu)
         self.delta = 0.0 if model == "plate" else cone.delta
         self.alpha, self.gamma = cone.alpha, cone.gamma
         self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta)
-        self._options = dict(rtol=rtol, atol=atol, da=da)
+        self._options = options
         self.closed_form = model in ("quasistatic", "rigid")
+        self.t_star = None                   # end of the impact stage (dimensionless)
         if self.closed_form:
             self.method = "closed-form"
             self.stepper = _NoStepper()
@@ -98,7 +100,6 @@ class Solver:
         self.step = None                     # the last accepted step (dense output)
         self.t_step_start = 0.0              # dimensionless time at the last step's start
         self.t_step_end = 0.0                # dimensionless time reached by the steps
-        self.t_star = None                   # end of the impact stage (dimensionless)
         self.penetration = None
         self.status = "running"
         self.message = ""
@@ -128,7 +129,8 @@ class Solver:
     # ------------------------------------------------------------- advance
     def advance_to(self, t: float) -> Snapshot:
         """Integrate up to time t [s] (t >= 0) and return the state there."""
-        if not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0):
+        t = check_real("t", t, "(a finite time >= 0 s)")
+        if not (math.isfinite(t) and t >= 0):
             raise ValueError(f"t must be a finite time >= 0 s, got {t!r}")
         if self.status == "failed":
             raise SolverError(f"the solver failed earlier: {self.message}")
@@ -142,11 +144,20 @@ class Solver:
         try:
             while self.penetration is None and (self.step is None or tau > self.t_step_end):
                 self._take_step()
-        except (WagnerBreakdown, SolverError) as exc:
+        except WagnerBreakdown as exc:
+            self.status = "failed"
+            t_s = "" if exc.t is None else f" (t = {exc.t * self.cone.T_sc:.6g} s)"
+            self.message = f"{exc}{t_s}"
+            raise WagnerBreakdown(self.message, exc.a, exc.t) from None
+        except SolverError as exc:
             self.status, self.message = "failed", str(exc)
             raise
         except ArithmeticError as exc:
-            self.status, self.message = "failed", f"integration failed: {exc}"
+            raise self._diagnose(exc) from exc
+        except np.linalg.LinAlgError as exc:    # e.g. M = I + gamma S numerically singular
+            self.status, self.message = "failed", (
+                f"integration failed: {exc} (alpha = {self.alpha:.3g}, gamma = {self.gamma:.3g}, "
+                f"delta = {self.delta:.3g}: the inputs are too far apart in magnitude)")
             raise SolverError(self.message) from exc
         return self._snapshot(tau)
 
@@ -164,6 +175,22 @@ class Solver:
         self.step, self.t_step_end = step, t1
         if step.a1 >= 1.0:
             self._start_penetration(step.y1)
+
+    def _diagnose(self, exc):
+        """The stepper gave up (step-size underflow): near a vanishing term of (3.37) that is
+        the Wagner breakdown ahead of the last accepted state, otherwise a solver failure."""
+        a, y = self.stepper.a, self.stepper.y
+        k = self.system.kinematics(a, y, check=False)
+        t = k.t * self.cone.T_sc
+        detail = (f"at a/R = {a:.6f}, t = {t:.6g} s: 1 - Q.db/dt = {k.num:.3g}, "
+                  f"pi/4 + Q'.b = {k.den:.3g}")
+        self.status = "failed"
+        if min(k.num, k.den) < 0.05:
+            self.message = (f"Wagner condition (3.37) breaks down just after {detail}: the "
+                            f"contact-line speed becomes infinite or negative ({exc})")
+            return WagnerBreakdown(self.message, a, k.t)
+        self.message = f"integration failed ({self.method}) {detail}: {exc}"
+        return SolverError(self.message)
 
     def _start_penetration(self, y_star):
         k = self.system.kinematics(1.0, y_star)

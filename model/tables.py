@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cache import load_or_build
-from .cone import check_positive_int
+from .cone import check_positive_int, check_real
 from .hydro import HydroTables
 from .modes import PlateModes
 from .shell import stiffness_T
@@ -47,6 +47,28 @@ class Tables:
         return np.eye(self.n_modes) + gamma * S
 
 
+def _check_arrays(arrays: dict, shapes: dict) -> None:
+    """Raise ValueError unless each array is real, finite and of the expected shape (None: any
+    length on that axis); the cache then rebuilds the file."""
+    for name, shape in shapes.items():
+        x = arrays[name]
+        if x.dtype.kind != "f" or x.ndim != len(shape) or any(
+                n is not None and n != m for n, m in zip(shape, x.shape)):
+            raise ValueError(f"array {name} has dtype {x.dtype} and shape {x.shape}, expected "
+                             f"floats of shape {shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"array {name} holds non-finite values")
+
+
+def _check_hydro(n_modes: int, d: dict) -> None:
+    N, P = n_modes, len(d["breaks"])
+    _check_arrays(d, {"lam": (N,), "A": (N,), "breaks": (None,), "coef": (P - 1, None, N, 2),
+                      "S_breaks": (P, N, N), "f_breaks": (P, N)})
+    b = d["breaks"]
+    if not (P >= 2 and b[0] == 0.0 and b[-1] == 1.0 and np.all(np.diff(b) > 0)):
+        raise ValueError("panel breaks do not increase from 0 to 1")
+
+
 @functools.lru_cache(maxsize=None)
 def _hydro(n_modes: int) -> HydroTables:
     def build():
@@ -55,7 +77,8 @@ def _hydro(n_modes: int) -> HydroTables:
         return {"lam": modes.lam, "A": modes.A, "breaks": h.interp.breaks,
                 "coef": h.interp.coef, "S_breaks": h.S_breaks, "f_breaks": h.f_breaks}
     d = load_or_build("hydro", f"N{n_modes}", build,
-                      required=("lam", "A", "breaks", "coef", "S_breaks", "f_breaks"))
+                      required=("lam", "A", "breaks", "coef", "S_breaks", "f_breaks"),
+                      check=lambda d: _check_hydro(n_modes, d))
     modes = PlateModes(n_modes, lam=d["lam"], amplitude=d["A"])
     return HydroTables(modes, d["breaks"], d["coef"], d["S_breaks"], d["f_breaks"])
 
@@ -64,13 +87,15 @@ def _hydro(n_modes: int) -> HydroTables:
 def _tables(n_modes: int, nu: float) -> Tables:
     hydro = _hydro(n_modes)
     T = load_or_build("shell", f"N{n_modes}-nu{nu!r}",
-                      lambda: {"T": stiffness_T(hydro.modes, nu)}, required=("T",))["T"]
+                      lambda: {"T": stiffness_T(hydro.modes, nu)}, required=("T",),
+                      check=lambda d: _check_arrays(d, {"T": (n_modes, n_modes)}))["T"]
     return Tables(n_modes, nu, hydro.modes, hydro, T)
 
 
 def get_tables(n_modes: int = 20, nu: float = 0.3) -> Tables:
     """The shared tables for N modes and Poisson ratio nu (built on first use)."""
     n_modes = check_positive_int("n_modes", n_modes, 1, N_MAX)
-    if not (0.0 < float(nu) < 0.5):
+    value = check_real("nu", nu, "in (0, 0.5)")
+    if not (0.0 < value < 0.5):
         raise ValueError(f"nu must be in (0, 0.5), got {nu!r}")
-    return _tables(n_modes, float(nu))
+    return _tables(n_modes, value)

@@ -1,0 +1,142 @@
+"""`conefmu simulate` (issue 3, item 8): the CSV of t, a, F, stage, b_n and gauge strains, and
+the PNGs of the paper's figures 6-12. The CSV is compared with direct calls of `model`."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+import model
+from conefmu.cli import SUBCOMMANDS, main
+from conefmu.cli_simulate import GAUGE_STRAINS
+
+N_TIMES = 41
+N_MODES = 10
+
+
+@pytest.fixture(autouse=True)
+def _private_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("CONEFMU_CACHE_DIR", str(tmp_path_factory.getbasetemp() / "cli-cache"))
+
+
+def _read(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array(rows[1:], dtype=float)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """One default run (case 2, V = 12 m/s) with plots, N = 10 to keep it short."""
+    tmp = tmp_path_factory.mktemp("simulate")
+    out, plots = tmp / "sim.csv", tmp / "figs"
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("CONEFMU_CACHE_DIR", str(tmp / "cache"))
+        code = main(["simulate", "--n-modes", str(N_MODES), "--n-times", str(N_TIMES),
+                     "--out", str(out), "--plot", str(plots)])
+    assert code == 0
+    return out, plots
+
+
+def test_registered():
+    assert "simulate" in SUBCOMMANDS and "modes" in SUBCOMMANDS
+
+
+def test_csv_columns_and_values(run):
+    path, _ = run
+    header, data = _read(path)
+    gauges = ("0.25", "0.50", "0.75", "0.95")
+    expected = ["t [s]", "a [m]", "F [N]", "stage [1]"] + [f"b{n} [m]" for n in
+                                                         range(1, N_MODES + 1)]
+    for g in gauges:
+        expected.append(f"w@x={g}R [m]")
+        expected += [f"eps_{name}@x={g}R [1]" for name in GAUGE_STRAINS]
+    assert header == expected
+    assert data.shape == (N_TIMES, len(expected))
+    assert "eps_xx_outer@x=0.50R [1]" in header
+
+    cone = model.Cone.case2(12.0)                          # the defaults
+    t = np.linspace(0.0, 3.0 * cone.T_sc, N_TIMES)
+    np.testing.assert_allclose(data[:, 0], t, rtol=1e-11)
+    ref = model.simulate(cone, N_MODES, t_eval=t)
+    col = {name: data[:, k] for k, name in enumerate(header)}
+    np.testing.assert_allclose(col["a [m]"], ref.a, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(col["F [N]"], ref.F, rtol=1e-10, atol=1e-6)
+    np.testing.assert_array_equal(col["stage [1]"], ref.stage)
+    for n in range(N_MODES):
+        np.testing.assert_allclose(col[f"b{n + 1} [m]"], ref.b[:, n], rtol=1e-10,
+                                   atol=1e-10 * np.abs(ref.b).max())
+    x = np.array([0.25, 0.5, 0.75, 0.95]) * cone.R
+    w, s = ref.w(x), ref.strains(x)
+    for k, g in enumerate(gauges):
+        np.testing.assert_allclose(col[f"w@x={g}R [m]"], w[:, k], rtol=1e-10,
+                                   atol=1e-10 * np.abs(w).max())
+        for name in GAUGE_STRAINS:
+            np.testing.assert_allclose(col[f"eps_{name}@x={g}R [1]"], s[name][:, k],
+                                       rtol=1e-10, atol=1e-10 * np.abs(s[name]).max())
+    # physical sanity: the cone is wetted at the end, the impact stage ends near pi/4 T_sc
+    assert col["a [m]"][-1] == pytest.approx(cone.R)
+    assert set(np.unique(col["stage [1]"])) == {1.0, 2.0}
+    t_star = t[np.argmax(col["stage [1]"] == 2)]
+    assert 0.7 * cone.T_sc < t_star < 0.9 * cone.T_sc
+
+
+def test_plots_written(run):
+    _, plots = run
+    names = sorted(p.name for p in plots.glob("*.png"))
+    assert names == ["fig06_wetted_radius_and_modes.png", "fig07_08_deflection.png",
+                     "fig09_strain_distributions.png", "fig10_strain_histories.png",
+                     "fig11_12_pressure.png", "force.png"]
+    for name in names:
+        data = (plots / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+
+
+def test_options_and_summary(tmp_path, capsys):
+    """Cone options, --gauges, --t-end, --method; the summary names t* and the CSV."""
+    out = tmp_path / "sub" / "c1.csv"
+    argv = ["simulate", "--h", "1.5e-3", "--beta-deg", "6", "--V", "8.28", "--R", "0.128",
+            "--E", "1.2e11", "--rho-s", "2700", "--n-modes", "6", "--n-times", "11",
+            "--t-end", "2e-3", "--gauges", "0.3", "0.625", "--method", "paper-rk4",
+            "--da", "1e-3", "--out", str(out)]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "t* =" in text and str(out) in text
+    header, data = _read(out)
+    assert data.shape == (11, 4 + 6 + 2 * 5)
+    assert "eps_tt_inner@x=0.30R [1]" in header and "w@x=0.625R [m]" in header
+    assert data[-1, 0] == pytest.approx(2e-3)
+    cone = model.Cone.case1()
+    ref = model.simulate(cone, 6, t_eval=np.linspace(0, 2e-3, 11), method="paper-rk4", da=1e-3)
+    np.testing.assert_allclose(data[:, 1], ref.a, rtol=1e-10)
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--gauges", "1.5"], "--gauges"),
+    (["--gauges", "0"], "--gauges"),
+    (["--n-times", "1"], "--n-times"),
+    (["--t-end", "-1"], "--t-end"),
+    (["--rtol", "0.5"], "--rtol"),
+    (["--method", "nope"], "--method"),
+    (["--n-modes", "0"], "--n-modes"),
+    (["--beta-deg", "45"], "--beta-deg"),
+])
+def test_bad_input_is_a_usage_error(tmp_path, capsys, argv, flag):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--out", str(tmp_path / "x.csv")] + argv)
+    assert info.value.code == 2
+    assert flag in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_breakdown_exits_1(tmp_path, capsys):
+    """The flexible plate of the breakdown test: a clear error, status 1, no CSV."""
+    argv = ["simulate", "--model", "plate", "--h", "0.5e-3", "--beta-deg", "6", "--V", "15",
+            "--R", "0.128", "--E", "1.2e11", "--rho-s", "2700", "--n-modes", "20",
+            "--n-times", "5", "--out", str(tmp_path / "x.csv")]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "Wagner condition" in err and "a/R =" in err
+    assert not (tmp_path / "x.csv").exists()
