@@ -53,12 +53,14 @@ class ImpactSystem:
         self.eye = np.eye(self.N)
         self.nfev = 0
         self.njev = 0
+        self._stage_key = None
+        self._at_cache = {}
 
     # ---------------------------------------------------------------- core
     def kinematics(self, a: float, y: np.ndarray, check: bool = True) -> Kinematics:
         """The state at (a, y); with `check`, both terms of (3.37) must be positive."""
         N, g = self.N, self.gamma
-        Q, dQ, S, f = self.hydro.at(a)
+        Q, dQ, S, f = self._at(a)
         M = self.eye + g * S
         b, q = y[:N], y[N:]
         bdot = np.linalg.solve(M, q - g * f)
@@ -103,14 +105,34 @@ class ImpactSystem:
         out[self.N:] = -(self.K_alpha @ k.b) / k.adot
         return out
 
+    def _at(self, a: float):
+        """hydro.at(a), remembered for the last few a: a step's end point is looked up by
+        the next step's slope, the Jacobian and the solver's check."""
+        hit = self._at_cache.get(a)
+        if hit is None:
+            hit = self.hydro.at(a)
+            if len(self._at_cache) >= 4:
+                self._at_cache.pop(next(iter(self._at_cache)))
+            self._at_cache[a] = hit
+        return hit
+
+    def _tables_at(self, a: np.ndarray):
+        """Q, Q', f and M^-1 at the abscissae a, remembered for the last set of abscissae:
+        a Radau step keeps its three stage points through all its Newton iterations."""
+        key = a.tobytes()
+        if key != self._stage_key:
+            Q, dQ, S, f = self.hydro.at_many(a)
+            self._stage_tables = (Q, dQ, f, np.linalg.inv(self.eye + self.gamma * S))
+            self._stage_key = key
+        return self._stage_tables
+
     def rhs_many(self, a: np.ndarray, Y: np.ndarray) -> np.ndarray:
-        """dy/da at several (a_i, y_i) at once (Radau's three stages): one batched solve."""
+        """dy/da at several (a_i, y_i) at once (Radau's three stages)."""
         self.nfev += len(a)
-        N, g = self.N, self.gamma
-        Q, dQ, S, f = self.hydro.at_many(a)
-        M = self.eye + g * S
+        N = self.N
+        Q, dQ, f, Minv = self._tables_at(np.asarray(a, dtype=float))
         b, q = Y[:, :N], Y[:, N:]
-        bdot = np.linalg.solve(M, (q - g * f)[..., None])[..., 0]
+        bdot = np.matmul(Minv, (q - self.gamma * f)[..., None])[..., 0]
         num = 1.0 - (Q * bdot).sum(axis=1)
         den = 0.25 * math.pi + (dQ * b).sum(axis=1)
         adot = (num / den)[:, None]

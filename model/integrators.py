@@ -16,7 +16,25 @@ where the caller wants output, so results do not depend on the output grid.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import lu_factor, lu_solve
+from scipy.linalg import lapack
+
+# LAPACK's getrf/getrs directly: scipy.linalg's lu_factor/lu_solve wrappers cost more than
+# the factorisation of these 2N x 2N systems.
+
+
+def lu_factor(A):
+    getrf = lapack.zgetrf if np.iscomplexobj(A) else lapack.dgetrf
+    lu, piv, info = getrf(A)
+    if info > 0:
+        raise ArithmeticError("singular iteration matrix in Radau step")
+    return lu, piv
+
+
+def lu_solve(lu_piv, b):
+    lu, piv = lu_piv
+    getrs = lapack.zgetrs if np.iscomplexobj(lu) else lapack.dgetrs
+    x, info = getrs(lu, piv, b)
+    return x
 
 from .cone import check_real
 
