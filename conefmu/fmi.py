@@ -35,9 +35,10 @@ otherwise have to work around by hand:
 * **Double DECREF after a failure.** ``handle_py_exception`` DECREFs the class, the
   instance and the log-queue list without clearing the pointers, and
   ``fmi2FreeInstance`` DECREFs them again.  A host that frees an instance after a
-  failed call therefore corrupts Python's heap.  :meth:`FmiSlave._fail` INCREFs the
-  three objects once per escaping exception, so the later free is balanced (the
-  instance merely leaks if the host never frees it, which is what fmpy does).
+  failed call therefore corrupts Python's heap (observed: SIGSEGV in the free).
+  :meth:`FmiSlave._fail` INCREFs the three objects once per escaping exception, so
+  the later free is balanced (the instance merely leaks if the host never frees it,
+  which is what fmpy does).
 * **Exit-time abort.** See :func:`install_exit_workaround`.
 * **Log messages are printf formats.** The wrapper passes our text as the *format*
   argument of the variadic fmi2 logger callback, so a literal ``%`` would make the
@@ -46,10 +47,20 @@ otherwise have to work around by hand:
   serialises with JSON (no numpy, no hidden solver state).  We pickle a dict from
   :meth:`FmiSlave.get_full_state` instead.
 * **modelDescription.xml** lacks units, min/max, ``InitialUnknowns`` and the state
-  capability flags; :meth:`FmiSlave.to_xml` is the one place that adds them.
+  capability flags, and its Real start values ("%.16g") do not round-trip;
+  :meth:`FmiSlave.to_xml` is the one place that fixes them.
 
-Messages logged by the slave reach the host only if it instantiated the FMU with
-``loggingOn=True`` (pythonfmu filters in C++ otherwise).
+Other things to know:
+
+* Messages logged by the slave reach the host only if it instantiated the FMU with
+  ``loggingOn=True`` (pythonfmu filters in C++ otherwise).
+* libcosim calls std::terminate (the host process dies with SIGABRT) when
+  initialization fails; ``init_error_policy = "defer"`` keeps such hosts alive.
+* pythonfmu instantiates the slave at build time and re-executes the slave script on
+  every fmi2Instantiate (leaking the re-created classes); keep ``__init__`` and module
+  level cheap: declare variables there, build heavy models in on_exit_initialization.
+* ``Fmi2Slave.__init__`` shadows a ``default_experiment`` class attribute with None;
+  :class:`FmiSlave` restores it so slave code can read ``self.default_experiment``.
 """
 
 from __future__ import annotations
@@ -317,16 +328,20 @@ class FmiSlave(Fmi2Slave):
     ``extra_units``          ``{name: UnitDef}`` added to :data:`UNITS`
     ``discard_exceptions``   exception types from :meth:`step` mapped to fmi2Discard
     ``check_finite_outputs`` treat non-finite Real outputs after a step as a discard
+    ``init_error_policy``    "fatal" (default): a failed initialization returns fmi2Fatal.
+                             "defer": log it, return fmi2OK, and discard every step --
+                             for masters that cannot survive a failed initialization
+                             (libcosim calls std::terminate, killing the host process).
 
     Hooks: :meth:`on_setup_experiment`, :meth:`on_enter_initialization`,
     :meth:`validate_parameters`, :meth:`on_exit_initialization`, :meth:`step`,
     :meth:`on_terminate`, :meth:`get_full_state`, :meth:`set_full_state`.
     """
 
-    default_experiment: Optional[DefaultExperiment] = None
     extra_units: Mapping[str, UnitDef] = {}
     discard_exceptions: tuple = (StepDiscard, ArithmeticError)
     check_finite_outputs: bool = True
+    init_error_policy: str = "fatal"
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -361,8 +376,14 @@ class FmiSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        # Fmi2Slave.__init__ sets the instance attribute default_experiment = None, which
+        # hides a class attribute from the slave's own code (pythonfmu's to_xml looks at
+        # the class first, so the XML is right either way).
+        if getattr(type(self), "default_experiment", None) is not None:
+            self.default_experiment = type(self).default_experiment
         self._fmi_meta: Dict[str, Dict[str, Any]] = {}
         self._failures = 0
+        self._init_error: Optional[str] = None  # set by the "defer" init_error_policy
         # The instance also exists at build time (pythonfmu instantiates it to write the
         # XML); registering the hook there is harmless.
         install_exit_workaround()
@@ -518,7 +539,13 @@ class FmiSlave(Fmi2Slave):
 
     # ---- logging ---------------------------------------------------------------------
 
-    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok, category: Optional[str] = None, debug=None):
+    def log(
+        self,
+        msg: str,
+        status: Fmi2Status = Fmi2Status.ok,
+        category: Optional[str] = None,
+        debug=None,
+    ):
         """pythonfmu's log with ``%`` escaped (the text is used as a printf format)."""
         super().log(str(msg).replace("%", "%%"), status, category)
 
@@ -560,14 +587,23 @@ class FmiSlave(Fmi2Slave):
         self._guard("enter_initialization_mode", self.on_enter_initialization)
 
     def exit_initialization_mode(self):
-        def run():
+        try:
             self.validate_parameters()
             self.on_exit_initialization()
-
-        self._guard("exit_initialization_mode", run)
+        except BaseException as exc:
+            if self.init_error_policy != "defer" or not isinstance(exc, Exception):
+                self._fail("exit_initialization_mode", exc)
+                raise
+            self._init_error = f"initialization failed: {exc}"
+            self.log(
+                f"exit_initialization_mode failed (deferred to do_step): {exc}", Fmi2Status.error
+            )
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
+        if self._init_error is not None:
+            self.log(f"do_step discarded: {self._init_error}", Fmi2Status.discard)
+            return False
         try:
             ok = self.step(current_time, step_size)
             if ok is not None and not ok:
@@ -637,11 +673,10 @@ class FmiSlave(Fmi2Slave):
         def restore():
             if not isinstance(state, bytes) or not state.startswith(_STATE_MAGIC):
                 raise SlaveError("not an FMU state of this FMU (bad or truncated data)")
-            payload = pickle.loads(state[len(_STATE_MAGIC):])
+            payload = pickle.loads(state[len(_STATE_MAGIC) :])
             if payload.get("class") != type(self).__qualname__:
-                raise SlaveError(
-                    f"FMU state belongs to {payload.get('class')!r}, not {type(self).__qualname__!r}"
-                )
+                owner, mine = payload.get("class"), type(self).__qualname__
+                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine!r}")
             self.set_full_state(payload["state"])
 
         self._guard("set_fmu_state", restore)
@@ -659,27 +694,35 @@ class FmiSlave(Fmi2Slave):
 
     # ---- modelDescription.xml (the single place where pythonfmu's XML is extended) --
 
-    def to_xml(self, model_options: Dict[str, str] = dict()) -> Element:
+    def to_xml(self, model_options: Optional[Dict[str, str]] = None) -> Element:
         # State support is implemented above, so advertise it unless the builder is told
         # otherwise (build_FMU applies its **options after this returns).
-        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True, **model_options}
+        options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
+        options.update(model_options or {})
         root = super().to_xml(options)
         units = self._units()
 
         # unit/displayUnit/min/max/nominal on the type element (<Real>, <Integer>)
         used_units = []
-        for sv in root.find("ModelVariables"):
+        for sv, var in zip(root.find("ModelVariables"), self.vars.values(), strict=True):
+            type_elem = sv[0]
+            # pythonfmu writes Real start values with "%.16g", which does not round-trip
+            # every double (radians(10) -> 0.1745329251994329): masters applying the XML
+            # start values would then not get the slave's defaults.
+            if type_elem.tag == "Real" and type_elem.get("start") is not None:
+                type_elem.set("start", _xml_float(var.start))
             meta = self._fmi_meta.get(sv.get("name"))
             if not meta:
                 continue
-            type_elem = sv[0]
             for key in ("unit", "displayUnit"):
                 if meta[key] is not None:
                     type_elem.set(key, meta[key])
             for key in ("min", "max", "nominal"):
                 if meta[key] is not None:
                     value = meta[key]
-                    type_elem.set(key, _xml_float(value) if type_elem.tag == "Real" else str(int(value)))
+                    type_elem.set(
+                        key, _xml_float(value) if type_elem.tag == "Real" else str(int(value))
+                    )
             if meta["unit"] is not None and meta["unit"] not in used_units:
                 used_units.append(meta["unit"])
 
@@ -711,7 +754,10 @@ class FmiSlave(Fmi2Slave):
             index
             for index, var in enumerate(self.vars.values(), start=1)
             if var.causality is Fmi2Causality.calculatedParameter
-            or (var.causality is Fmi2Causality.output and _effective_initial(var) is not Fmi2Initial.exact)
+            or (
+                var.causality is Fmi2Causality.output
+                and _effective_initial(var) is not Fmi2Initial.exact
+            )
         ]
         if initial_unknowns:
             node = SubElement(structure, "InitialUnknowns")
@@ -724,7 +770,9 @@ def _effective_initial(var: ScalarVariable) -> Fmi2Initial:
     # FMI 2.0 default of `initial` for outputs: exact if constant, else calculated.
     if var.initial is not None:
         return var.initial
-    return Fmi2Initial.exact if var.variability is Fmi2Variability.constant else Fmi2Initial.calculated
+    return (
+        Fmi2Initial.exact if var.variability is Fmi2Variability.constant else Fmi2Initial.calculated
+    )
 
 
 # --------------------------------------------------------------------------------------

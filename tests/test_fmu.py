@@ -208,11 +208,9 @@ def test_model_description(fmu20, fmu8):
     assert (n8.start, n8.max) == ("8", "8")
 
 
-@pytest.mark.xfail(strict=True, reason="pythonfmu writes Real start values with '%.16g', which "
-                   "does not round-trip beta = radians(10) (0.17453292519943295 -> "
-                   "0.1745329251994329); conefmu.fmi.FmiSlave.to_xml should write repr()")
 def test_start_values_round_trip(fmu20):
-    """A master that applies the XML start values must get exactly the FMU's defaults."""
+    """A master that applies the XML start values must get exactly the FMU's defaults
+    (pythonfmu writes '%.16g', which loses beta = radians(10); FmiSlave.to_xml writes repr())."""
     md = fmpy.read_model_description(str(fmu20))
     defaults = {"h": CONE.h, "beta": CONE.beta, "V": CONE.V, "R": CONE.R, "E": CONE.E,
                 "rho_s": CONE.rho_s, "nu": CONE.nu, "rho": CONE.rho}
