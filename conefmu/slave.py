@@ -31,6 +31,8 @@ class ConeFMUBase(FmiSlave):
                    "normal-mode method): wetted radius, modal amplitudes, force, strains")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.04, step_size=1e-4)
     discard_exceptions = (StepDiscard, ArithmeticError)
+    # _publish checks its arrays at once; the generic check calls all 45 getters per step.
+    check_finite_outputs = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -142,6 +144,9 @@ class ConeFMUBase(FmiSlave):
         self._gauge_out = np.empty((4, 1 + len(STRAINS)))
         self._gauge_out[:, 0] = snap.b @ self._gauge_w
         self._gauge_out[:, 1:] = np.einsum("n,snk->ks", snap.b, self._gauge_ops)
+        if not (np.all(np.isfinite(self._gauge_out)) and np.all(np.isfinite(self._b))
+                and all(math.isfinite(v) for v in self._out.values())):
+            raise model.SolverError(f"non-finite outputs at t = {snap.t:.6g} s")
 
     # --------------------------------------------------------------- state
     def get_full_state(self):
