@@ -38,9 +38,10 @@ def cache_dir() -> Path:
     return base / __version__
 
 
-def load_or_build(name: str, key: str, build, required=()) -> dict:
+def load_or_build(name: str, key: str, build, required=(), check=None) -> dict:
     """The arrays stored under (name, key), built by `build()` -> dict of arrays if absent;
-    a file lacking one of the `required` arrays counts as corrupt."""
+    a file lacking one of the `required` arrays, or whose arrays `check(arrays)` rejects (by
+    raising ValueError: wrong shape, non-finite values), counts as corrupt."""
     key = f"{key}-{TABLE_FORMAT}"
     path = cache_dir() / f"{name}-{key}.npz"
     if os.environ.get("CONEFMU_NO_DISK_CACHE"):
@@ -52,10 +53,12 @@ def load_or_build(name: str, key: str, build, required=()) -> dict:
             missing = [k for k in required if k not in arrays]
             if missing:
                 raise ValueError(f"missing arrays {missing}")
-            if arrays.get("_key", np.array("")).item() == key:
-                arrays.pop("_key")
-                return arrays
-            raise ValueError("key mismatch")
+            if arrays.get("_key", np.array("")).item() != key:
+                raise ValueError("key mismatch")
+            arrays.pop("_key")
+            if check is not None:
+                check(arrays)
+            return arrays
         except Exception as exc:  # corrupt, truncated or foreign file: rebuild it
             warnings.warn(f"conefmu: cache file {path} is unreadable ({exc}); rebuilding it",
                           RuntimeWarning, stacklevel=2)

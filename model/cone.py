@@ -42,17 +42,17 @@ def check_positive_int(name: str, value, low: int = 1, high: int | None = None) 
     """Validate an integer count such as the number of modes; return it as int.
 
     Accepts ints, numpy integers and integral floats (20.0); rejects bools, strings, NaN."""
-    allowed = f"{low}..{high}" if high is not None else f">= {low}"
+    allowed = f"in {low}..{high}" if high is not None else f">= {low}"
     if isinstance(value, np.ndarray) and value.ndim == 0:
         value = value[()]
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be an integer in {allowed}, got {value!r} "
+        raise TypeError(f"{name} must be an integer {allowed}, got {value!r} "
                         f"({type(value).__name__})")
     if not float(value).is_integer():
-        raise ValueError(f"{name} must be an integer in {allowed}, got {value!r}")
+        raise ValueError(f"{name} must be an integer {allowed}, got {value!r}")
     value = int(value)
     if value < low or (high is not None and value > high):
-        raise ValueError(f"{name} must be in {allowed}, got {value}")
+        raise ValueError(f"{name} must be {allowed}, got {value}")
     return value
 
 
@@ -131,7 +131,8 @@ class Cone:
     # ----------------------------------------------------------------- presets
     @classmethod
     def case1(cls, **changes) -> "Cone":
-        """Paper case 1 (Scolan 2004): aluminium, h = 1.5 mm, R = 12.8 cm, beta = 6 deg, V = 8.28."""
+        """Paper case 1 (Scolan 2004): aluminium, h = 1.5 mm, R = 12.8 cm, beta = 6 deg,
+        V = 8.28 m/s."""
         base = cls(h=1.5e-3, beta=math.radians(6.0), V=8.28, R=0.128, E=1.2e11,
                    rho_s=2700.0, nu=0.3, rho=1000.0)
         return replace(base, **changes)
