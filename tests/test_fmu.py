@@ -232,34 +232,53 @@ def test_simulate_fmu_equals_model(unzipped20, divisions):
     assert set(np.unique(r["stage"])) == {1, 2}          # both stages are covered
 
 
-def test_libcosimpy_equals_model(fmu20):
-    """The same run in libcosim (OSP's master): 300 steps of T_sc/100 rounded to ns."""
-    from libcosimpy.CosimEnums import CosimVariableType
-    from libcosimpy.CosimExecution import CosimExecution
-    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
-    from libcosimpy.CosimObserver import CosimObserver
-    from libcosimpy.CosimSlave import CosimLocalSlave
+_LIBCOSIM_CHILD = r"""
+import json, sys
+from libcosimpy.CosimEnums import CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+from libcosimpy.CosimObserver import CosimObserver
+from libcosimpy.CosimSlave import CosimLocalSlave
 
-    log_output_level(CosimLogLevel.WARNING)
+fmu, step_ns, n_steps = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
+names = sys.argv[4:]
+log_output_level(CosimLogLevel.WARNING)
+execution = CosimExecution.from_step_size(step_ns)
+index = execution.add_local_slave(CosimLocalSlave(fmu_path=fmu, instance_name="cone"))
+vr = {v.name.decode(): v.reference for v in execution.slave_variables(index)}
+observer = CosimObserver.create_time_series(buffer_size=n_steps + 10)
+execution.add_observer(observer)
+for name in names:
+    assert observer.start_time_series(index, vr[name], CosimVariableType.REAL)
+assert execution.step(n_steps)
+out = {}
+for name in names:
+    # from_step=1: libcosimpy trims as many samples as there are step numbers equal to 0,
+    # which drops the last sample when step 0 is included
+    t_ns, steps, values = observer.time_series_real_samples(index, vr[name], from_step=1,
+                                                            sample_count=n_steps)
+    out[name] = {"t_ns": list(t_ns), "steps": list(steps), "values": list(values)}
+print("RESULT " + json.dumps(out))
+"""
+
+
+def test_libcosimpy_equals_model(fmu20):
+    """The same run in libcosim (OSP's master): 300 steps of T_sc/100 rounded to ns. In a
+    child process: libcosim calls std::terminate when an FMU fails to initialise, which
+    would take the whole test session down with it."""
     step_ns, n_steps = round(T_SC / 100 * 1e9), 300
-    execution = CosimExecution.from_step_size(step_ns)
-    index = execution.add_local_slave(CosimLocalSlave(fmu_path=str(fmu20), instance_name="cone"))
-    vr = {v.name.decode(): v.reference for v in execution.slave_variables(index)}
     names = ("a", "F", "b[1]", "gauge2.eps_xx_inner", "gauge4.eps_tt_outer")
-    observer = CosimObserver.create_time_series(buffer_size=n_steps + 10)
-    execution.add_observer(observer)
+    proc = subprocess.run([sys.executable, "-c", _LIBCOSIM_CHILD, str(fmu20), str(step_ns),
+                           str(n_steps), *names], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:] + proc.stdout[-2000:]
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT ")][-1]
+    result = json.loads(line[len("RESULT "):])
+    times = result[names[0]]["t_ns"]
+    got = {}
     for name in names:
-        assert observer.start_time_series(index, vr[name], CosimVariableType.REAL)
-    assert execution.step(n_steps)
-    got, times = {}, None
-    for name in names:
-        # from_step=1: libcosimpy trims as many samples as there are step numbers equal to 0,
-        # which drops the last sample when step 0 is included
-        t_ns, steps, values = observer.time_series_real_samples(index, vr[name], from_step=1,
-                                                                sample_count=n_steps)
-        assert list(steps) == list(range(1, n_steps + 1))
-        assert times is None or list(t_ns) == times
-        times, got[name] = list(t_ns), np.array(values)
+        assert result[name]["steps"] == list(range(1, n_steps + 1))
+        assert result[name]["t_ns"] == times
+        got[name] = np.array(result[name]["values"])
     assert times[-1] == n_steps * step_ns
     t = np.array(times, dtype=np.int64) / 1e9           # the FMU's doubles: ns / 1e9
     want = expected(CONE, N_MAX, t)
