@@ -50,6 +50,21 @@ otherwise have to work around by hand:
   capability flags, and its Real start values ("%.16g") do not round-trip;
   :meth:`FmiSlave.to_xml` is the one place that fixes them.
 
+* **No life-cycle checks.** The C++ wrapper forwards every call to Python whatever
+  the FMU's state: doStep before initialisation or after fmi2Terminate, or setting a
+  fixed parameter after initialisation, would silently run.  :class:`FmiSlave` tracks
+  the FMI 2.0 state (instantiated -> initializationMode -> stepComplete -> terminated)
+  and rejects calls that the standard forbids in the current state with a logged
+  :class:`SlaveError` (-> fmi2Fatal); fmi2Reset gives a fresh Python instance, hence a
+  fresh state.
+* **fmi2FreeInstance twice is a host bug we cannot catch.**  ``fmi2FreeInstance``
+  deletes the C++ component before any Python code runs, so a second call on the same
+  pointer is a double ``delete`` in the host (glibc: "free(): double free detected in
+  tcache 2", SIGABRT; fmpy's ``FMU2Slave.freeInstance`` does not guard against it).
+  ``fmi2FreeInstance(NULL)`` is a no-op, as the standard requires: a host must drop
+  (or NULL) its component pointer after freeing; see
+  :func:`conefmu.fmi_testing.free_instance`.
+
 Other things to know:
 
 * Messages logged by the slave reach the host only if it instantiated the FMU with
@@ -275,6 +290,14 @@ def install_exit_workaround() -> bool:
 
 _STATE_MAGIC = b"CONEFMU-STATE-1\n"
 
+# FMI 2.0 co-simulation states tracked by FmiSlave (fig. 4.2 of the standard, without the
+# error/fatal states: after fmi2Fatal the standard allows no call but fmi2FreeInstance).
+INSTANTIATED = "instantiated"
+INITIALIZATION_MODE = "initializationMode"
+STEP_COMPLETE = "stepComplete"
+TERMINATED = "terminated"
+_PHASES = (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, TERMINATED)
+
 # pythonfmu entry points called by the C++ wrapper.  They are implemented (and guarded)
 # here once; subclasses implement the hooks instead.
 _ENTRY_POINTS = frozenset(
@@ -384,6 +407,7 @@ class FmiSlave(Fmi2Slave):
         self._fmi_meta: Dict[str, Dict[str, Any]] = {}
         self._failures = 0
         self._init_error: Optional[str] = None  # set by the "defer" init_error_policy
+        self._fmi_phase = INSTANTIATED  # FMI 2.0 co-simulation state, see _require_phase
         # The instance also exists at build time (pythonfmu instantiates it to write the
         # XML); registering the hook there is harmless.
         install_exit_workaround()
@@ -578,15 +602,72 @@ class FmiSlave(Fmi2Slave):
     def _units(self) -> Dict[str, UnitDef]:
         return {**UNITS, **self.extra_units}
 
+    # ---- the FMI 2.0 state machine (pythonfmu's C++ side has none) --------------------
+
+    def _require_phase(self, call: str, *allowed: str) -> None:
+        """Raise SlaveError unless the instance is in one of the ``allowed`` states."""
+        phase = self._fmi_phase
+        if phase in allowed:
+            return
+        if phase == TERMINATED:
+            hint = "only fmi2FreeInstance, fmi2Reset and getters are allowed after fmi2Terminate"
+        elif phase == INSTANTIATED and STEP_COMPLETE in allowed:
+            hint = "initialise it first: fmi2EnterInitializationMode, fmi2ExitInitializationMode"
+        elif phase == INITIALIZATION_MODE and STEP_COMPLETE in allowed:
+            hint = "initialisation is not complete (fmi2ExitInitializationMode missing or failed)"
+        else:
+            hint = f"allowed in state {' or '.join(allowed)}"
+        raise SlaveError(f"{call} called in state {phase}: {hint}")
+
+    def _check_settable(self, call: str, vrs) -> None:
+        """FMI 2.0 sec. 4.2.4: which variables may be set in which state."""
+        phase = self._fmi_phase
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                raise SlaveError(f"{call}: no variable has value reference {vr}")
+            causality, variability = var.causality, var.variability
+            what = f"{causality.name} '{var.name}'"
+            if (
+                causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
+                or variability is Fmi2Variability.constant
+                or var.setter is None
+            ):
+                raise SlaveError(f"{call}: {what} cannot be set (not a parameter or input)")
+            if phase == TERMINATED:
+                raise SlaveError(f"{call}: {what} cannot be set after fmi2Terminate")
+            fixed = variability in (None, Fmi2Variability.fixed)
+            if phase == STEP_COMPLETE and causality is Fmi2Causality.parameter and fixed:
+                raise SlaveError(
+                    f"{call}: {what} has variability fixed and cannot be set after "
+                    "initialisation (FMI 2.0: only before fmi2ExitInitializationMode); "
+                    "use fmi2Reset to start over with new parameters"
+                )
+
     # ---- pythonfmu entry points (do not override) ------------------------------------
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        self._guard("setup_experiment", self.on_setup_experiment, start_time, stop_time, tolerance)
+        def setup():
+            self._require_phase("fmi2SetupExperiment", INSTANTIATED)
+            self.on_setup_experiment(start_time, stop_time, tolerance)
+
+        self._guard("setup_experiment", setup)
 
     def enter_initialization_mode(self):
-        self._guard("enter_initialization_mode", self.on_enter_initialization)
+        def enter():
+            self._require_phase("fmi2EnterInitializationMode", INSTANTIATED)
+            self.on_enter_initialization()
+            self._fmi_phase = INITIALIZATION_MODE
+
+        self._guard("enter_initialization_mode", enter)
 
     def exit_initialization_mode(self):
+        self._guard(
+            "exit_initialization_mode",
+            self._require_phase,
+            "fmi2ExitInitializationMode",
+            INITIALIZATION_MODE,
+        )
         try:
             self.validate_parameters()
             self.on_exit_initialization()
@@ -598,9 +679,17 @@ class FmiSlave(Fmi2Slave):
             self.log(
                 f"exit_initialization_mode failed (deferred to do_step): {exc}", Fmi2Status.error
             )
+        self._fmi_phase = STEP_COMPLETE
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
+        if self._fmi_phase != STEP_COMPLETE:
+            self._guard(
+                f"do_step(t={current_time!r}, dt={step_size!r})",
+                self._require_phase,
+                "fmi2DoStep",
+                STEP_COMPLETE,
+            )
         if self._init_error is not None:
             self.log(f"do_step discarded: {self._init_error}", Fmi2Status.discard)
             return False
@@ -631,6 +720,7 @@ class FmiSlave(Fmi2Slave):
 
     def terminate(self):
         self._guard("terminate", self.on_terminate)
+        self._fmi_phase = TERMINATED
 
     def get_real(self, vrs):
         return self._guard("get_real", super().get_real, vrs)
@@ -645,16 +735,32 @@ class FmiSlave(Fmi2Slave):
         return self._guard("get_string", super().get_string, vrs)
 
     def set_real(self, vrs, values):
-        return self._guard("set_real", super().set_real, vrs, values)
+        def set_values():
+            self._check_settable("fmi2SetReal", vrs)
+            return super(FmiSlave, self).set_real(vrs, values)
+
+        return self._guard("set_real", set_values)
 
     def set_integer(self, vrs, values):
-        return self._guard("set_integer", super().set_integer, vrs, values)
+        def set_values():
+            self._check_settable("fmi2SetInteger", vrs)
+            return super(FmiSlave, self).set_integer(vrs, values)
+
+        return self._guard("set_integer", set_values)
 
     def set_boolean(self, vrs, values):
-        return self._guard("set_boolean", super().set_boolean, vrs, values)
+        def set_values():
+            self._check_settable("fmi2SetBoolean", vrs)
+            return super(FmiSlave, self).set_boolean(vrs, values)
+
+        return self._guard("set_boolean", set_values)
 
     def set_string(self, vrs, values):
-        return self._guard("set_string", super().set_string, vrs, values)
+        def set_values():
+            self._check_settable("fmi2SetString", vrs)
+            return super(FmiSlave, self).set_string(vrs, values)
+
+        return self._guard("set_string", set_values)
 
     # The FMU state handed to the C++ side is an immutable bytes snapshot: pickling at
     # get time is the deep copy we need anyway (numpy arrays keep changing in place), and
@@ -664,7 +770,11 @@ class FmiSlave(Fmi2Slave):
 
     def _get_fmu_state(self):
         def snapshot():
-            payload = {"class": type(self).__qualname__, "state": self.get_full_state()}
+            payload = {
+                "class": type(self).__qualname__,
+                "phase": self._fmi_phase,
+                "state": self.get_full_state(),
+            }
             return _STATE_MAGIC + pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
 
         return self._guard("get_fmu_state", snapshot)
@@ -678,6 +788,10 @@ class FmiSlave(Fmi2Slave):
                 owner, mine = payload.get("class"), type(self).__qualname__
                 raise SlaveError(f"FMU state belongs to {owner!r}, not {mine!r}")
             self.set_full_state(payload["state"])
+            # The FMU state includes the FMI state it was taken in (e.g. stepComplete
+            # restored after fmi2Terminate allows doStep again).
+            if payload.get("phase") in _PHASES:
+                self._fmi_phase = payload["phase"]
 
         self._guard("set_fmu_state", restore)
 
@@ -780,6 +894,14 @@ def _effective_initial(var: ScalarVariable) -> Fmi2Initial:
 # --------------------------------------------------------------------------------------
 
 
+_RESOURCES_FIRST = """\
+import os as _conefmu_os, sys as _conefmu_sys
+_conefmu_res = _conefmu_os.path.dirname(_conefmu_os.path.abspath(__file__))
+if _conefmu_sys.path[:1] != [_conefmu_res]:
+    _conefmu_sys.path.insert(0, _conefmu_res)
+"""
+
+
 def build_fmu(
     script: Union[str, Path],
     dest: Union[str, Path],
@@ -808,4 +930,10 @@ def build_fmu(
             # would copy __pycache__ and stale .pyc; stage a clean copy instead.
             shutil.copytree(pkg, target, ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
             project_files.append(target)
-        return Path(FmuBuilder.build_FMU(script, dest=dest, project_files=project_files, **options))
+        # pythonfmu puts resources/ on sys.path after site-packages, so a host with another
+        # copy of these packages installed would run that copy: the staged script first moves
+        # its own folder (resources/) to the front.
+        staged = Path(stage) / Path(script).name
+        staged.write_text(_RESOURCES_FIRST + Path(script).read_text())
+        return Path(FmuBuilder.build_FMU(staged, dest=dest, project_files=project_files,
+                                         **options))

@@ -41,6 +41,9 @@ def toy_fmu(tmp_path_factory):
     pkg = out / "stage" / "conefmu"
     pkg.mkdir(parents=True)
     shutil.copy(REPO / "conefmu" / "fmi.py", pkg)
+    # a regular package, as the real build ships: an installed conefmu (a regular package)
+    # would win over a namespace portion whatever the order of sys.path
+    (pkg / "__init__.py").write_text('"""conefmu plumbing only (toy FMU)."""\n')
     return fmi.build_fmu(TESTS / "toy_slave.py", out, packages=[pkg])
 
 
