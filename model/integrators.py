@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import lapack
 
+from .cone import check_real
+
 # LAPACK's getrf/getrs directly: scipy.linalg's lu_factor/lu_solve wrappers cost more than
 # the factorisation of these 2N x 2N systems.
 
@@ -36,7 +38,6 @@ def lu_solve(lu_piv, b):
     x, info = getrs(lu, piv, b)
     return x
 
-from .cone import check_real
 
 __all__ = ["METHODS", "Step", "make_stepper", "DEFAULT_METHOD", "check_options",
            "RTOL_RANGE", "ATOL_RANGE", "DA_RANGE"]

@@ -69,6 +69,10 @@ class Solver:
     "DOP853", "Radau", "BDF", "LSODA" take `rtol`). model: "shell" (the paper's cone),
     "plate" (Scolan's model: delta = 0), "quasistatic" (the rigid cone's load on the static
     shell, no inertia) or "rigid" (closed form, b = 0); the last two need no integration.
+
+    Every argument is checked up front, rtol, atol and da whichever method uses them: a
+    non-number (bools included) raises TypeError, a number out of range ValueError, each
+    naming the parameter, its value and the allowed range.
     """
 
     def __init__(self, cone: Cone, n_modes: int = 20, method: str = DEFAULT_METHOD,

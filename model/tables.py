@@ -53,7 +53,7 @@ def _check_arrays(arrays: dict, shapes: dict) -> None:
     for name, shape in shapes.items():
         x = arrays[name]
         if x.dtype.kind != "f" or x.ndim != len(shape) or any(
-                n is not None and n != m for n, m in zip(shape, x.shape)):
+                n is not None and n != m for n, m in zip(shape, x.shape, strict=True)):
             raise ValueError(f"array {name} has dtype {x.dtype} and shape {x.shape}, expected "
                              f"floats of shape {shape}")
         if not np.all(np.isfinite(x)):
