@@ -30,8 +30,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import model
-from model import tables as _tables_module
+import model  # noqa: E402
+from model import tables as _tables_module  # noqa: E402
 
 GOALS = {"cold20": 1.0, "load20": 0.020, "cold100": 30.0}
 

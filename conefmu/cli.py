@@ -123,7 +123,7 @@ def cmd_modes(args: argparse.Namespace) -> int:
           f"N = {args.n_modes} plate modes", file=out)
     print(file=out)
     print(f"  {'n':>3}  {'dry [Hz]':>11}  {'wet [Hz]':>11}  {'wet/dry':>8}", file=out)
-    for n, (fd, fw) in enumerate(zip(dry, wet), start=1):
+    for n, (fd, fw) in enumerate(zip(dry, wet, strict=True), start=1):
         print(f"  {n:>3}  {fd:11.2f}  {fw:11.2f}  {fw / fd:8.4f}", file=out)
     print(file=out)
     period = 1.0 / wet[0]
@@ -159,7 +159,7 @@ def plot_modes(tables, cone: Cone, dry_basis, wet_basis, path: str) -> str:
     fig = Figure(figsize=(9.0, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 2, sharex=True).ravel()
-    for k, (ax, n) in enumerate(zip(axes, modes)):
+    for k, (ax, n) in enumerate(zip(axes, modes, strict=True)):
         ax.axhline(0.0, color="0.8", lw=0.8)
         ax.plot(r, psi[n - 1], color="tab:blue", lw=1.5, label=r"plate $\psi_n$")
         ax.plot(r, dry[n - 1], color="black", lw=1.5, label=r"dry $W_n^{(d)}$")

@@ -29,7 +29,7 @@ def run_demo(out="out", dist="dist", n_max: int = 20, stop_time: float = 0.04,
     strains = direct.strains(np.array(GAUGES) * cone.R)
     pairs = {"a [m]": (r["a"], direct.a), "F [N]": (r["F"], direct.F),
              "w_max [m]": (r["w_max"], direct.w_max())}
-    for k, x in enumerate(GAUGES):
+    for k in range(len(GAUGES)):
         for name in ("xx_inner", "xx_outer", "tt_inner", "tt_outer"):
             pairs[f"gauge{k + 1}.eps_{name} [1]"] = (r[f"gauge{k + 1}.eps_{name}"],
                                                      strains[name][:, k])

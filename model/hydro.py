@@ -183,7 +183,8 @@ class HydroTables:
         return self.interp.basis((2.0 * a - lo - hi) / (hi - lo)) @ self._coef_Q[j]
 
     def at_many(self, a):
-        """(Q, Q', S, f) at several wetted radii at once, shapes (K, N), (K, N), (K, N, N), (K, N)."""
+        """(Q, Q', S, f) at several wetted radii at once: shapes (K, N), (K, N), (K, N, N)
+        and (K, N)."""
         a = np.asarray(a, dtype=float)
         breaks = self.interp.breaks
         j = np.clip(np.searchsorted(breaks, a, side="right") - 1, 0, len(breaks) - 2)

@@ -278,7 +278,8 @@ class Solver:
     def get_state(self) -> dict:
         """Everything needed to continue from here (picklable for the built-in methods)."""
         return {"stepper": copy.deepcopy(self._stepper_data()), "step": copy.deepcopy(self.step),
-                "t_step_start": self.t_step_start, "t_step_end": self.t_step_end, "t_star": self.t_star,
+                "t_step_start": self.t_step_start, "t_step_end": self.t_step_end,
+                "t_star": self.t_star,
                 "penetration": copy.deepcopy(self.penetration), "status": self.status,
                 "message": self.message, "nfev": self.system.nfev, "njev": self.system.njev}
 
