@@ -3,6 +3,8 @@
 * :func:`open_slave` -- fmpy ``FMU2Slave`` instantiated with a logger that records every
   message (fmpy's default logger only prints, and pythonfmu sends nothing unless
   ``loggingOn`` is true).
+* :func:`set_values` -- set variables by name; :func:`free_instance` -- free once
+  (fmpy's freeInstance twice on one instance aborts the host); :func:`rss_kib`.
 * :func:`exit_stress` -- run many host processes that make the FMU fail and exit
   without freeing it (what fmpy does after an error), and count their exit codes.
   ``python -m conefmu.fmi_testing stress FMU '{"mass": -1}' --runs 200 [--no-workaround]``
@@ -114,6 +116,37 @@ def set_values(slave: Slave, values: Dict[str, Union[float, int, bool]]) -> None
             slave.fmu.setBoolean(vr, [bool(value)])
         else:
             slave.fmu.setString(vr, [str(value)])
+
+
+def free_instance(fmu: FMU2Slave) -> bool:
+    """fmi2FreeInstance and unload the library, at most once per instance.
+
+    fmpy's ``FMU2Slave.freeInstance`` passes the component pointer again on a second
+    call: pythonfmu's ``fmi2FreeInstance`` then deletes an already deleted C++ object
+    (glibc aborts the host: "free(): double free detected in tcache 2") and the library
+    handle is ``dlclose``d twice.  The FMU cannot detect this (nothing of it is left to
+    run), so the host must forget the pointer, as done here: afterwards
+    ``fmu.component`` is None, and ``fmi2FreeInstance(NULL)`` is a no-op in pythonfmu as
+    the standard requires.  Any other call on a freed instance is still undefined
+    behaviour (pythonfmu dereferences the NULL component): drop the object.
+    Returns True if this call freed the instance, False if it was already freed.
+    """
+    if getattr(fmu, "component", None) is None:
+        return False
+    try:
+        fmu.freeInstance()
+    finally:
+        fmu.component = None
+    return True
+
+
+def rss_kib() -> int:
+    """Resident set size of this process in KiB (VmRSS of /proc/self/status; Linux)."""
+    with open("/proc/self/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise RuntimeError("VmRSS not found in /proc/self/status")
 
 
 # --------------------------------------------------------------------------------------
