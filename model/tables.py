@@ -19,7 +19,7 @@ from .hydro import HydroTables
 from .modes import PlateModes
 from .shell import stiffness_T
 
-__all__ = ["Tables", "get_tables", "N_MAX"]
+__all__ = ["Tables", "get_tables", "clear_memory_cache", "N_MAX"]
 
 N_MAX = 200     # beyond this C_n = e^-lambda underflows in the small-argument branches
 
@@ -90,6 +90,13 @@ def _tables(n_modes: int, nu: float) -> Tables:
                       lambda: {"T": stiffness_T(hydro.modes, nu)}, required=("T",),
                       check=lambda d: _check_arrays(d, {"T": (n_modes, n_modes)}))["T"]
     return Tables(n_modes, nu, hydro.modes, hydro, T)
+
+
+def clear_memory_cache() -> None:
+    """Forget the tables held in memory (the disk cache stays): the next get_tables call
+    loads or builds them again, e.g. after pointing CONEFMU_CACHE_DIR elsewhere."""
+    _tables.cache_clear()
+    _hydro.cache_clear()
 
 
 def get_tables(n_modes: int = 20, nu: float = 0.3) -> Tables:

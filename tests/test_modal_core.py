@@ -34,7 +34,7 @@ from support.shell_fe import dry_eigenvalues
 
 import model
 from model import Cone, frequencies, get_tables, modal_basis, regime, time_ratio
-from model import tables as tables_module
+from model.tables import clear_memory_cache
 from model.cache import cache_dir
 from model.hydro import HydroTables, _spherical_parts
 from model.modes import PlateModes
@@ -44,20 +44,7 @@ DEG = math.pi / 180.0
 TINY_BETA = 1e-9          # Cone needs beta > 0: the plate limit (case 2: delta ~ 1e-13)
 
 
-def _clear_memory_caches():
-    tables_module._tables.cache_clear()
-    tables_module._hydro.cache_clear()
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _fresh_disk_cache(tmp_path_factory):
-    """Run the module on an empty disk cache and empty in-memory caches."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("CONEFMU_CACHE_DIR", str(tmp_path_factory.mktemp("conefmu-cache")))
-        mp.delenv("CONEFMU_NO_DISK_CACHE", raising=False)
-        _clear_memory_caches()
-        yield
-        _clear_memory_caches()
+pytestmark = pytest.mark.usefixtures("fresh_table_cache")
 
 
 def _hz(cone: Cone, mu) -> np.ndarray:
@@ -578,7 +565,7 @@ def _assert_correct(tables, ref):
 
 def test_disk_cache_file_created_and_reused(tmp_path, monkeypatch):
     monkeypatch.setenv("CONEFMU_CACHE_DIR", str(tmp_path))
-    _clear_memory_caches()
+    clear_memory_cache()
     ref = _reference_arrays()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -589,19 +576,19 @@ def test_disk_cache_file_created_and_reused(tmp_path, monkeypatch):
     from model.cache import TABLE_FORMAT
     assert files == [f"hydro-N12-{TABLE_FORMAT}.npz", f"shell-N12-nu0.3-{TABLE_FORMAT}.npz"], files
     _assert_correct(t1, ref)
-    _clear_memory_caches()
+    clear_memory_cache()
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         t2 = get_tables(12, 0.3)                     # from disk
     assert t2 is not t1
     _assert_correct(t2, ref)
-    _clear_memory_caches()
+    clear_memory_cache()
 
 
 @pytest.mark.parametrize("damage", ["garbage", "truncated", "empty"])
 def test_corrupt_cache_file_rebuilt_with_warning(tmp_path, monkeypatch, damage):
     monkeypatch.setenv("CONEFMU_CACHE_DIR", str(tmp_path))
-    _clear_memory_caches()
+    clear_memory_cache()
     ref = _reference_arrays()
     get_tables(12, 0.3)
     for path in cache_dir().glob("*.npz"):
@@ -609,15 +596,15 @@ def test_corrupt_cache_file_rebuilt_with_warning(tmp_path, monkeypatch, damage):
         path.write_bytes({"garbage": b"not a zip file at all" * 10,
                           "truncated": data[: len(data) // 2],
                           "empty": b""}[damage])
-    _clear_memory_caches()
+    clear_memory_cache()
     with pytest.warns(RuntimeWarning, match="unreadable"):
         tables = get_tables(12, 0.3)
     _assert_correct(tables, ref)
-    _clear_memory_caches()
+    clear_memory_cache()
     with warnings.catch_warnings():                  # the rebuilt files are good again
         warnings.simplefilter("error")
         _assert_correct(get_tables(12, 0.3), ref)
-    _clear_memory_caches()
+    clear_memory_cache()
 
 
 def test_unwritable_cache_dir_still_gives_tables(tmp_path, monkeypatch):
@@ -626,12 +613,12 @@ def test_unwritable_cache_dir_still_gives_tables(tmp_path, monkeypatch):
     blocker = tmp_path / "a-file"
     blocker.write_text("in the way")
     monkeypatch.setenv("CONEFMU_CACHE_DIR", str(blocker / "cache"))
-    _clear_memory_caches()
+    clear_memory_cache()
     ref = _reference_arrays()
     with pytest.warns(RuntimeWarning, match="cannot write"):
         tables = get_tables(12, 0.3)
     _assert_correct(tables, ref)
-    _clear_memory_caches()
+    clear_memory_cache()
 
 
 @pytest.mark.skipif(not hasattr(os, "geteuid") or os.geteuid() == 0,
@@ -640,7 +627,7 @@ def test_read_only_cache_dir_still_gives_tables(tmp_path, monkeypatch):
     monkeypatch.setenv("CONEFMU_CACHE_DIR", str(tmp_path))
     cache_dir().mkdir(parents=True)
     cache_dir().chmod(0o555)
-    _clear_memory_caches()
+    clear_memory_cache()
     try:
         ref = _reference_arrays()
         with pytest.warns(RuntimeWarning, match="cannot write"):
@@ -648,7 +635,7 @@ def test_read_only_cache_dir_still_gives_tables(tmp_path, monkeypatch):
         _assert_correct(tables, ref)
     finally:
         cache_dir().chmod(0o755)
-        _clear_memory_caches()
+        clear_memory_cache()
 
 
 def test_get_tables_validates_arguments():

@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 
 from model import (Cone, Solver, SolverError, WagnerBreakdown, get_tables, simulate)
-from model import tables as tables_module
+from model.tables import clear_memory_cache
 from model.cache import cache_dir
 from model.hydro import HydroTables
 from model.modes import PlateModes
@@ -42,19 +42,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCUMENTED = (ValueError, TypeError, WagnerBreakdown, SolverError)
 
 
-def _clear_memory_caches():
-    tables_module._tables.cache_clear()
-    tables_module._hydro.cache_clear()
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _fresh_disk_cache(tmp_path_factory):
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setenv("CONEFMU_CACHE_DIR", str(tmp_path_factory.mktemp("conefmu-cache")))
-        mp.delenv("CONEFMU_NO_DISK_CACHE", raising=False)
-        _clear_memory_caches()
-        yield
-        _clear_memory_caches()
+pytestmark = pytest.mark.usefixtures("fresh_table_cache")
 
 
 def _raises(exc_type, call, *fragments):
@@ -359,9 +347,9 @@ def _files(folder: Path) -> list[str]:
 @pytest.fixture
 def private_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("CONEFMU_CACHE_DIR", str(tmp_path))
-    _clear_memory_caches()
+    clear_memory_cache()
     yield tmp_path
-    _clear_memory_caches()
+    clear_memory_cache()
 
 
 def _get_quietly(n_modes=8, nu=0.3):
@@ -412,11 +400,11 @@ def test_damaged_cache_file_is_rebuilt(private_cache, damage, which):
     folder = cache_dir()
     path = next(folder.glob(f"{which}-N8*.npz"))
     _DAMAGES[damage](path)
-    _clear_memory_caches()
+    clear_memory_cache()
     with pytest.warns(RuntimeWarning, match="unreadable.*rebuilding"):
         tables = get_tables(8, 0.3)
     _assert_same(_digest(tables), ref)
-    _clear_memory_caches()
+    clear_memory_cache()
     _assert_same(_digest(_get_quietly()), ref)              # the rewritten file is good
 
 
@@ -426,7 +414,7 @@ def test_folder_in_place_of_the_cache_file(private_cache):
     path = next(cache_dir().glob("shell-N8*.npz"))
     path.unlink()
     path.mkdir()
-    _clear_memory_caches()
+    clear_memory_cache()
     with pytest.warns(RuntimeWarning) as record:
         tables = get_tables(8, 0.3)
     messages = " | ".join(str(w.message) for w in record)
@@ -660,12 +648,12 @@ def test_processes_building_the_same_tables_at_once(tmp_path):
     assert len(names) == 2 * len(_RACE_KEYS), names
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("CONEFMU_CACHE_DIR", str(tmp_path))
-        _clear_memory_caches()
+        clear_memory_cache()
         try:
             for (n, nu), ref in zip(_RACE_KEYS, refs, strict=True):
                 _assert_same(_digest(_get_quietly(n, nu)), ref)
         finally:
-            _clear_memory_caches()
+            clear_memory_cache()
 
 
 # ============================================================================================
