@@ -52,7 +52,7 @@ ROOT = Path(__file__).resolve().parents[1]
 STEPS = 5
 STOP_FRACTION = 0.5               # of T_sc: the impact stage (t* = 0.81 T_sc)
 GAUGES = tuple(f"gauge{k}.x_rel" for k in range(1, 5))
-REAL_PARAMETERS = ("h", "beta", "V", "R", "E", "rho_s", "nu", "rho", "tolerance") + GAUGES
+REAL_PARAMETERS = ("h", "beta", "V", "R", "E", "rho_s", "nu", "rho", "rtol") + GAUGES
 
 
 # ------------------------------------------------------------------------- parameter sets
@@ -72,7 +72,7 @@ def physical_set(rng, n_max):
         "nu": rng.uniform(0.05, 0.49),
         "rho": rng.uniform(700.0, 1500.0),
         "N": rng.randint(1, n_max),
-        "tolerance": _log_uniform(rng, 1e-9, 1e-4),
+        "rtol": _log_uniform(rng, 1e-9, 1e-4),
         **{g: rng.uniform(0.02, 1.0) for g in GAUGES},
     }
 

@@ -40,7 +40,9 @@ class ConeFMUBase(FmiSlave):
         self.h, self.beta, self.V, self.R = c.h, c.beta, c.V, c.R
         self.E, self.rho_s, self.nu, self.rho = c.E, c.rho_s, c.nu, c.rho
         self.N = min(20, self.n_max)
-        self.tolerance = model.integrators.DEFAULT_RTOL
+        self.rtol = model.integrators.DEFAULT_RTOL
+        self.fidelity = "shell"
+        self.tolerance = 0.05
         self._gauges = list(GAUGE_DEFAULTS)
         par = self.parameter
         par("h", unit="m", min=1e-6, max=1.0, description="shell thickness (h < R)")
@@ -53,8 +55,16 @@ class ConeFMUBase(FmiSlave):
         par("rho_s", unit="kg/m3", min=1.0, max=1e5, description="density of the shell")
         par("nu", unit="1", min=1e-6, max=0.499999, description="Poisson ratio, 0 < nu < 0.5")
         par("rho", unit="kg/m3", min=1.0, max=1e5, description="density of the liquid")
-        par("tolerance", unit="1", min=1e-12, max=1e-3,
-            description="relative tolerance of the time integration (Radau IIA)")
+        par("rtol", unit="1", min=1e-12, max=1e-3,
+            description="relative tolerance of the time integration (Radau IIA); with "
+                        "fidelity = auto the plan sets it")
+        par("fidelity", vtype=str,
+            description="model: shell (the paper's cone), plate (Scolan, delta = 0), "
+                        "quasistatic (rigid-cone load on the static shell), rigid (closed "
+                        "form), or auto (the cheapest that meets 'tolerance', model.plan)")
+        par("tolerance", unit="1", min=1e-6, max=0.999,
+            description="relative error allowed on force, deflection and strain histories "
+                        "when fidelity = auto")
         for k in range(4):
             par(f"gauge{k + 1}.x_rel", unit="1", min=1e-6, max=1.0,
                 description=f"strain gauge {k + 1}: position along the generator, x/R in (0, 1]",
@@ -109,10 +119,19 @@ class ConeFMUBase(FmiSlave):
         for k, x in enumerate(self._gauges):
             if not (math.isfinite(x) and 0.0 < x <= 1.0):
                 raise SlaveError(f"parameter gauge{k + 1}.x_rel = {x} must be in (0, 1]")
+        if self.fidelity not in model.fidelity.FIDELITIES:
+            raise SlaveError(f"parameter fidelity = {self.fidelity!r} must be one of "
+                             f"{', '.join(model.fidelity.FIDELITIES)}")
         self._cone = cone
 
     def on_exit_initialization(self):
-        self._solver = model.Solver(self._cone, n_modes=int(self.N), rtol=self.tolerance)
+        # The same choice as simulate(..., fidelity=...): one code path for FMU and library.
+        options = {} if self.fidelity == "auto" else {"rtol": self.rtol}
+        kind, n_modes, options, plan = model.fidelity.resolve(
+            self._cone, self.fidelity, self.tolerance, "shell", int(self.N), options)
+        if plan is not None:
+            self.log(f"fidelity auto: {plan.reason}")
+        self._solver = model.Solver(self._cone, n_modes=n_modes, model=kind, **options)
         gauges = np.array(self._gauges)
         self._w_op = self._solver.deflection_operator(np.linspace(0.0, 1.0, W_MAX_POINTS))
         self._gauge_w = self._solver.deflection_operator(gauges)

@@ -12,8 +12,11 @@ from .solver import Solver, SolverError
 from .integrators import METHODS, DEFAULT_METHOD
 from .simulate import Result, simulate
 from .reference import dynamic_amplification, quasi_static, rigid_cone
+from .fidelity import Plan, plan
+from .sweep import Scene, sweep
 
 __all__ = ["__version__", "Cone", "Tables", "get_tables", "N_MAX", "ModalBasis",
            "frequencies", "modal_basis", "regime", "time_ratio", "WagnerBreakdown", "Solver",
            "SolverError", "METHODS", "DEFAULT_METHOD", "Result", "simulate",
-           "dynamic_amplification", "quasi_static", "rigid_cone"]
+           "dynamic_amplification", "quasi_static", "rigid_cone", "Plan", "plan", "Scene",
+           "sweep"]

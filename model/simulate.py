@@ -18,6 +18,7 @@ from scipy import special
 
 from ._version import __version__
 from .cone import Cone, check_positive_int, check_real
+from .fidelity import resolve
 from .solver import W_MAX_POINTS, Solver
 
 __all__ = ["simulate", "Result", "default_times", "UNITS"]
@@ -94,9 +95,15 @@ def _check_positions(name: str, values, R: float, include_zero: bool) -> np.ndar
 
 
 def simulate(cone: Cone, n_modes: int = 20, t_end: float | None = None, t_eval=None,
-             method: str | None = None, model: str = "shell", **options) -> "Result":
+             method: str | None = None, model: str = "shell", fidelity=None,
+             tolerance: float = 0.05, **options) -> "Result":
     """Run the water entry of `cone` and sample it at `t_eval` [s] (default: 601 points up to
     t_end, which defaults to 3 T_sc). `method` and `options` go to `Solver`.
+
+    fidelity: None (use `model`); "rigid", "quasistatic", "plate" or "shell" (as model=);
+    "auto": model.fidelity.plan(cone, rtol=tolerance, n_modes_max=n_modes) chooses the model,
+    N and the solver rtol, and `result.plan` says why; or a model.fidelity.Plan to use.
+    tolerance: relative error in (0, 1) for "auto" (model/fidelity.py defines it).
 
     Raises ValueError or TypeError for an invalid input (the message names the parameter,
     its value and the allowed range), WagnerBreakdown if the Wagner condition fails during the
@@ -109,9 +116,12 @@ def simulate(cone: Cone, n_modes: int = 20, t_end: float | None = None, t_eval=N
     kwargs = dict(options)
     if method is not None:
         kwargs["method"] = method
+    model, n_modes, kwargs, plan = resolve(cone, fidelity, tolerance, model, n_modes, kwargs)
     solver = Solver(cone, n_modes=n_modes, model=model, **kwargs)
     snaps = [solver.advance_to(float(t)) for t in t_eval]
-    return Result(cone, solver, t_eval, snaps)
+    result = Result(cone, solver, t_eval, snaps)
+    result.plan = plan
+    return result
 
 
 @dataclass

@@ -63,9 +63,10 @@ def unzipped20(fmu20, tmp_path_factory):
 
 
 # ------------------------------------------------------------------------------- helpers
-def expected(cone, n_modes, t, n_max=N_MAX):
+def expected(cone, n_modes, t, n_max=N_MAX, **simulate_options):
     """What every output of the FMU must be at times t: a direct `model.simulate` run."""
-    res = model.simulate(cone, n_modes, t_eval=np.asarray(t, dtype=float))
+    res = model.simulate(cone, n_modes, t_eval=np.asarray(t, dtype=float), **simulate_options)
+    n_modes = res.n_modes
     want = {"a": res.a, "adot": res.adot, "stage": res.stage, "F": res.F,
             "w_max": res.w_max()}
     for n in range(n_max):
@@ -175,7 +176,7 @@ def test_model_description(fmu20, fmu8):
         assert v.description, f"{v.name} has no description"
         if v.type == "Real":
             assert v.unit in units, f"{v.name}: unit {v.unit!r} not in UnitDefinitions"
-        if v.causality == "parameter":
+        if v.causality == "parameter" and v.type != "String":
             assert v.min is not None and v.max is not None, f"{v.name} lacks min/max"
             assert float(v.min) <= float(v.start) <= float(v.max), v.name
     expect_units = {"h": "m", "beta": "rad", "V": "m/s", "R": "m", "E": "Pa", "rho_s": "kg/m3",
@@ -283,6 +284,30 @@ def test_libcosimpy_equals_model(fmu20):
     t = np.array(times, dtype=np.int64) / 1e9           # the FMU's doubles: ns / 1e9
     want = expected(CONE, N_MAX, t)
     assert mismatches(got, {k: want[k] for k in names}) == []
+
+
+@pytest.mark.parametrize("fidelity", ["auto", "rigid", "quasistatic", "plate"])
+def test_fidelity_parameter(unzipped20, fidelity):
+    """The FMU's fidelity and tolerance parameters make the same choice as
+    simulate(fidelity=..., tolerance=...), and give its numbers."""
+    dt = T_SC / 100
+    r = fmpy.simulate_fmu(unzipped20, stop_time=3 * T_SC, output_interval=dt,
+                          start_values={"fidelity": fidelity, "tolerance": 0.05})
+    t = fmu_times(r["time"])
+    want = expected(CONE, N_MAX, t, fidelity=fidelity, tolerance=0.05)
+    assert mismatches({k: r[k] for k in OUTPUTS}, want) == []
+
+
+def test_bad_fidelity_fails_initialisation(unzipped20):
+    """A fidelity that is not one of the five names: initialisation fails, naming it."""
+    messages = []
+
+    def log(*args):
+        messages.append(args[-1].decode() if isinstance(args[-1], bytes) else str(args[-1]))
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        fmpy.simulate_fmu(unzipped20, stop_time=T_SC, start_values={"fidelity": "best"},
+                          debug_logging=True, logger=log)
+    assert any("fidelity" in m and "auto" in m for m in messages), messages
 
 
 def test_n_below_n_max(unzipped20, fmu20, fmu8):
