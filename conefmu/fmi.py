@@ -738,33 +738,24 @@ class FmiSlave(Fmi2Slave):
     def get_string(self, vrs):
         return self._guard("get_string", super().get_string, vrs)
 
-    def set_real(self, vrs, values):
+    def _set(self, phase: str, fmi_name: str, setter, vrs, values):
         def set_values():
-            self._check_settable("fmi2SetReal", vrs)
-            return super(FmiSlave, self).set_real(vrs, values)
+            self._check_settable(fmi_name, vrs)
+            return setter(vrs, values)
 
-        return self._guard("set_real", set_values)
+        return self._guard(phase, set_values)
+
+    def set_real(self, vrs, values):
+        return self._set("set_real", "fmi2SetReal", super().set_real, vrs, values)
 
     def set_integer(self, vrs, values):
-        def set_values():
-            self._check_settable("fmi2SetInteger", vrs)
-            return super(FmiSlave, self).set_integer(vrs, values)
-
-        return self._guard("set_integer", set_values)
+        return self._set("set_integer", "fmi2SetInteger", super().set_integer, vrs, values)
 
     def set_boolean(self, vrs, values):
-        def set_values():
-            self._check_settable("fmi2SetBoolean", vrs)
-            return super(FmiSlave, self).set_boolean(vrs, values)
-
-        return self._guard("set_boolean", set_values)
+        return self._set("set_boolean", "fmi2SetBoolean", super().set_boolean, vrs, values)
 
     def set_string(self, vrs, values):
-        def set_values():
-            self._check_settable("fmi2SetString", vrs)
-            return super(FmiSlave, self).set_string(vrs, values)
-
-        return self._guard("set_string", set_values)
+        return self._set("set_string", "fmi2SetString", super().set_string, vrs, values)
 
     # The FMU state handed to the C++ side is an immutable bytes snapshot: pickling at
     # get time is the deep copy we need anyway (numpy arrays keep changing in place), and

@@ -42,10 +42,9 @@ class SolverError(ArithmeticError):
 class Snapshot:
     """The state at one instant in SI units; `dimless` keeps the paper's variables."""
 
-    __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "F_series", "B_sing",
-                 "dimless")
+    __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "dimless")
 
-    def __init__(self, cone: Cone, tables, t, stage, a, adot, b, bdot, bddot, B_sing, f_a,
+    def __init__(self, cone: Cone, t, stage, a, adot, b, bdot, bddot, B_sing, f_a,
                  K_alpha_b, gamma):
         self.dimless = dict(t=t, a=a, adot=adot, b=b, bdot=bdot, bddot=bddot, B=B_sing,
                             K_alpha_b=K_alpha_b, gamma=gamma)
@@ -59,7 +58,6 @@ class Snapshot:
         self.B_sing = B_sing
         # Exact force F = 2 pi (a B + sum b''_n f_n(a)) (NOTES), scale rho V^2 R^2 / sin(beta).
         self.F = 2 * math.pi * (a * B_sing + bddot @ f_a) * cone.F_scale
-        self.F_series = None
 
 
 class Solver:
@@ -238,13 +236,13 @@ class Solver:
         if self.penetration is not None and tau >= self.t_star:
             b, bdot, bddot = self.penetration.state(tau)
             f1 = self.tables.hydro.f1
-            return Snapshot(self.cone, self.tables, tau, 2, 1.0, 0.0, b, bdot, bddot, 0.0, f1,
+            return Snapshot(self.cone, tau, 2, 1.0, 0.0, b, bdot, bddot, 0.0, f1,
                             self.system.K_alpha @ b, self.gamma)
         a = self._a_at(tau)
         y = self.step.y(a)
         k = self.system.with_acceleration(self.system.kinematics(a, y, check=False))
         B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
-        return Snapshot(self.cone, self.tables, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
+        return Snapshot(self.cone, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
                         B_sing, k.f, self.system.K_alpha @ y[:N], self.gamma)
 
     def _closed_form_snapshot(self, tau: float) -> Snapshot:
@@ -252,14 +250,14 @@ class Solver:
         N = self.n_modes
         zero = np.zeros(N)
         if tau >= math.pi / 4:
-            return Snapshot(self.cone, self.tables, tau, 2, 1.0, 0.0, zero, zero, zero, 0.0,
+            return Snapshot(self.cone, tau, 2, 1.0, 0.0, zero, zero, zero, 0.0,
                             self.tables.hydro.f1, zero, self.gamma)
         a = 4.0 * tau / math.pi
         b = zero
         if self.model == "quasistatic":
             b = quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a)
         f_a = self.tables.hydro.f(a)
-        return Snapshot(self.cone, self.tables, tau, 1, a, 4.0 / math.pi, b, zero, zero,
+        return Snapshot(self.cone, tau, 1, a, 4.0 / math.pi, b, zero, zero,
                         8.0 * a / math.pi**2, f_a, self.system.K_alpha @ b, self.gamma)
 
     # ------------------------------------------------------------ structure
