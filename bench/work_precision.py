@@ -148,12 +148,8 @@ def run_case(cone, n_modes, method="radau", options=None, model_name="shell", bu
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore")
             solver = model.Solver(cone, n_modes, method=method, model=model_name, **options)
-            sizes = _guard(solver, budget, t0, record_steps)
-            snaps = []
-            for t in t_eval:
-                if budget is not None and time.process_time() - t0 > budget:
-                    raise OverBudget(f"over the CPU budget of {budget:g} s")
-                snaps.append(solver.advance_to(float(t)))
+            sizes = _guard(solver, budget, t0, record_steps)    # the budget, step by step
+            snaps = solver.sample(t_eval)
             res = Result(cone, solver, np.asarray(t_eval), snaps)
             summ = fid.summarize(res, gauge * cone.R)
         if not all(np.all(np.isfinite(summ[k])) for k in ("F", "w_max", "strain")):

@@ -182,6 +182,17 @@ class HydroTables:
         lo, hi = breaks[j], breaks[j + 1]
         return self.interp.basis((2.0 * a - lo - hi) / (hi - lo)) @ self._coef_Q[j]
 
+    def Q_many(self, a) -> np.ndarray:
+        """Q_n at several a at once, shape (K, N): the root-finding of the output times
+        evaluates t(a) = pi a / 4 + b.Q(a) (3.20) at every iterate and needs Q only, which
+        costs a small fraction of `at_many`. Same panel and products as `Q_at`."""
+        a = np.asarray(a, dtype=float)
+        breaks = self.interp.breaks
+        j = np.clip(np.searchsorted(breaks, a, side="right") - 1, 0, len(breaks) - 2)
+        lo, hi = breaks[j], breaks[j + 1]
+        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))          # (K, P+1)
+        return np.matmul(basis[:, None, :], self._coef_Q[j])[:, 0]
+
     def at_many(self, a):
         """(Q, Q', S, f) at several wetted radii at once: shapes (K, N), (K, N), (K, N, N)
         and (K, N)."""

@@ -37,7 +37,8 @@ class WagnerBreakdown(ArithmeticError):
 
 class Kinematics:
     """Everything the loads need at one instant of the impact stage (dimensionless)."""
-    __slots__ = ("a", "t", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num", "den")
+    __slots__ = ("a", "t", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num", "den",
+                 "K_alpha_b")
 
 
 class ImpactSystem:
@@ -74,6 +75,35 @@ class ImpactSystem:
         k.adot = num / den
         k.t = 0.25 * math.pi * a + b @ Q
         k.bddot = None
+        return k
+
+    def kinematics_many(self, a: np.ndarray, Y: np.ndarray) -> Kinematics:
+        """`kinematics` then `with_acceleration` at K points (a_k, y_k) at once, every field
+        an array with a leading axis K (t and S left out, K b / alpha added).
+
+        For output sampling: one table look-up and two batched solves with M = I + gamma S
+        for all the output times instead of K of each. No check of (3.37): the points lie
+        inside accepted steps, whose ends the solver has checked."""
+        N, g = self.N, self.gamma
+        a = np.asarray(a, dtype=float)
+        Q, dQ, S, f = self.hydro.at_many(a)
+        M = self.eye + g * S
+        b, q = Y[:, :N], Y[:, N:]
+        bdot = np.linalg.solve(M, (q - g * f)[..., None])[..., 0]
+        num = 1.0 - (Q * bdot).sum(axis=1)
+        den = 0.25 * math.pi + (dQ * b).sum(axis=1)
+        k = Kinematics()
+        k.a, k.b, k.q, k.bdot, k.Q, k.dQ, k.f = a, b, q, bdot, Q, dQ, f
+        k.num, k.den = num, den
+        k.adot = num / den
+        # K b / alpha by one matrix-vector product per point, as `with_acceleration` forms
+        # it: each point's values then do not depend on the others evaluated with it.
+        K_alpha_b = np.matmul(self.K_alpha, b[..., None])[..., 0]
+        rhs = -K_alpha_b + \
+            (g * k.adot * (2.0 * a**2 / math.pi))[:, None] * Q * num[:, None]      # (3.35)
+        k.bddot = np.linalg.solve(M, rhs[..., None])[..., 0]
+        k.K_alpha_b = K_alpha_b
+        k.t = k.S = None
         return k
 
     def _breakdown(self, a, b, Q, num, den):

@@ -104,6 +104,81 @@ class Step:
             return out
         return self.dense(a)
 
+    def y_many(self, a) -> np.ndarray:
+        """y at the abscissae a, shape (K,) -> (K, n), clamped to the ends as `y` is.
+
+        Sampling many output times at once needs the dense output of one step at all the
+        root-finding iterates of its times together: one Horner pass over (K, n) (or one call
+        of scipy's DenseOutput, which takes arrays) instead of K calls of `y`. Horner does
+        the operations of `y` point by point, so its values are those of `y` exactly;
+        DenseOutput's matrix product over the abscissae agrees with `y` to rounding."""
+        a = np.asarray(a, dtype=float).reshape(-1)
+        if type(self).y is not Step.y:
+            # A subclass with its own y and no y_many of its own: stay consistent with that y.
+            return np.array([self.y(x) for x in a.tolist()]).reshape(len(a), len(self.y0))
+        if len(a) == 0:
+            return np.empty((0, len(self.y0)))
+        if self.coef is not None:
+            out = _horner(self.coef, ((a - self.a0) / (self.a1 - self.a0))[:, None])
+        else:
+            out = np.asarray(self.dense(np.clip(a, self.a0, self.a1)), dtype=float).T
+        return _clamp(out, a, self.a0, self.a1, self.y0, self.y1)
+
+    @staticmethod
+    def y_each(steps, starts):
+        """The dense output of points spread over several steps, as one function
+        y(idx, a) -> (K, n): point p lies in steps[g] for starts[g] <= p < starts[g + 1], and
+        idx (sorted) says which points are evaluated, at the abscissae a.
+
+        Output sampling has one or two times per step in the impact stage, so one y_many per
+        step and root-finding iterate would cost more than the arithmetic. Plain polynomial
+        Steps (this class's y, coefficients of one shape) are therefore stacked once and
+        evaluated in one Horner pass, point by point the operations of `y`; any other step
+        (scipy's DenseOutput, a subclass) by its own y_many."""
+        starts = np.asarray(starts)
+        plain = all(type(st).y is Step.y and type(st).y_many is Step.y_many
+                    and st.coef is not None for st in steps)
+        if not (plain and len({st.coef.shape for st in steps}) == 1):
+            def y_grouped(idx, a):
+                cut = np.searchsorted(idx, starts)
+                out = np.empty((len(idx), len(steps[0].y0)))
+                for st, p, q in zip(steps, cut[:-1], cut[1:], strict=True):
+                    if q > p:
+                        out[p:q] = st.y_many(a[p:q])
+                return out
+            return y_grouped
+        counts = np.diff(starts)
+
+        def per_point(values):
+            return np.repeat(np.asarray(values, dtype=float), counts, axis=0)
+
+        coef = per_point([st.coef for st in steps]).swapaxes(0, 1)         # (m, K, n)
+        a0, a1 = per_point([st.a0 for st in steps]), per_point([st.a1 for st in steps])
+        y0, y1 = per_point([st.y0 for st in steps]), per_point([st.y1 for st in steps])
+
+        def y_stacked(idx, a):
+            out = _horner(coef[:, idx], ((a - a0[idx]) / (a1[idx] - a0[idx]))[:, None])
+            return _clamp(out, a, a0[idx], a1[idx], y0[idx], y1[idx])
+        return y_stacked
+
+
+def _horner(coef, s):
+    """sum_k coef[k] s^k by Horner's rule over the first axis of coef, as a new (K, n) array
+    (s of shape (K, 1)): the evaluation order of Step.y."""
+    out = coef[-1] * np.ones_like(s)
+    for c in coef[-2::-1]:
+        out = out * s + c
+    return out
+
+
+def _clamp(out, a, a0, a1, y0, y1):
+    """Step.y's ends: y0 at or before a0, y1 at or after a1 (a1 wins if a0 = a1)."""
+    out = np.asarray(out, dtype=float)              # a new array: written in place
+    for mask, end in ((a <= a0, y0), (a >= a1, y1)):
+        if mask.any():
+            out[mask] = end if np.ndim(end) == 1 else end[mask]
+    return out
+
 
 def _hermite(a0, a1, y0, y1, f0, f1):
     """Cubic Hermite coefficients in s from end values and slopes dy/da."""

@@ -30,11 +30,25 @@ class Penetration:
 
     def state(self, t: float):
         """b, b', b'' at dimensionless time t >= t*."""
-        tau = t - self.t_star
-        c, s = np.cos(self.Omega * tau), np.sin(self.Omega * tau)
-        C = self.C0 * c + self.Cdot0 / self.Omega * s
-        Cdot = -self.C0 * self.Omega * s + self.Cdot0 * c
+        C, Cdot = self._modal(t - self.t_star)
         return self.B @ C, self.B @ Cdot, -self.B @ (self.Omega**2 * C)
+
+    def states(self, t):
+        """b, b', b'' at the dimensionless times t >= t*, shape (K,) -> three (K, N), for
+        sampling many output times at once."""
+        C, Cdot = self._modal((np.asarray(t, dtype=float).reshape(-1) - self.t_star)[:, None])
+
+        # B @ c for each row c, by the matrix-vector product of `state`: each time's values
+        # are then those of `state` and do not depend on the other times evaluated with it.
+        def B_times(X):
+            return np.matmul(self.B, X[..., None])[..., 0]
+        return B_times(C), B_times(Cdot), -B_times(self.Omega**2 * C)
+
+    def _modal(self, tau):
+        """The wet-mode amplitudes C and C' a time tau after t* (a number, or (K, 1))."""
+        c, s = np.cos(self.Omega * tau), np.sin(self.Omega * tau)
+        return (self.C0 * c + self.Cdot0 / self.Omega * s,
+                -self.C0 * self.Omega * s + self.Cdot0 * c)
 
     def energy(self, b, bdot) -> float:
         return 0.5 * bdot @ self.M @ bdot + b @ self.K @ b / (2 * self.alpha)

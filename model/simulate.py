@@ -118,7 +118,7 @@ def simulate(cone: Cone, n_modes: int = 20, t_end: float | None = None, t_eval=N
         kwargs["method"] = method
     model, n_modes, kwargs, plan = resolve(cone, fidelity, tolerance, model, n_modes, kwargs)
     solver = Solver(cone, n_modes=n_modes, model=model, **kwargs)
-    snaps = [solver.advance_to(float(t)) for t in t_eval]
+    snaps = solver.sample(t_eval)
     result = Result(cone, solver, t_eval, snaps)
     result.plan = plan
     return result

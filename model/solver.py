@@ -17,7 +17,8 @@ import math
 import numpy as np
 from .cone import Cone, check_positive_int, check_real
 from .impact import ImpactSystem, WagnerBreakdown
-from .integrators import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, check_options, make_stepper
+from .integrators import (DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options,
+                          make_stepper)
 from .penetration import Penetration
 from .reference import quasi_static_b
 from .shell import ModeIntegrals
@@ -46,18 +47,52 @@ class Snapshot:
 
     def __init__(self, cone: Cone, t, stage, a, adot, b, bdot, bddot, B_sing, f_a,
                  K_alpha_b, gamma):
-        self.dimless = dict(t=t, a=a, adot=adot, b=b, bdot=bdot, bddot=bddot, B=B_sing,
-                            K_alpha_b=K_alpha_b, gamma=gamma)
-        self.t = t * cone.T_sc
-        self.stage = stage
-        self.a = a * cone.R
-        self.adot = adot * cone.R / cone.T_sc
-        self.b = b * cone.w_scale
-        self.bdot = bdot * cone.V
-        self.bddot = bddot * cone.V / cone.T_sc
-        self.B_sing = B_sing
-        # Exact force F = 2 pi (a B + sum b''_n f_n(a)) (NOTES), scale rho V^2 R^2 / sin(beta).
-        self.F = 2 * math.pi * (a * B_sing + bddot @ f_a) * cone.F_scale
+        self._fill(stage, B_sing, _to_si(cone, t, a, adot, b, bdot, bddot, B_sing, f_a),
+                   dict(t=t, a=a, adot=adot, b=b, bdot=bdot, bddot=bddot, B=B_sing,
+                        K_alpha_b=K_alpha_b, gamma=gamma))
+
+    def _fill(self, stage, B_sing, si, dimless):
+        self.t, self.a, self.adot, self.b, self.bdot, self.bddot, self.F = si
+        self.stage, self.B_sing, self.dimless = stage, B_sing, dimless
+
+    @classmethod
+    def many(cls, cone: Cone, t, stage, a, adot, b, bdot, bddot, B_sing, f_a, K_alpha_b,
+             gamma) -> list:
+        """One Snapshot per time from arrays: t, a, adot, B_sing of shape (K,) (or one value
+        for all), b, bdot, bddot, K_alpha_b of shape (K, N), f_a (K, N) or one (N,).
+
+        What `Snapshot(...)` does for each time, with the conversion to SI done once over
+        the arrays: sampling many times would otherwise spend more on it than on the
+        physics. The same operations per element, so the values are those of one by one."""
+        t = np.asarray(t, dtype=float)
+        K = len(t)
+        a, adot, B_sing = (np.broadcast_to(np.asarray(x, dtype=float), (K,))
+                           for x in (a, adot, B_sing))
+        si = [x.tolist() if x.ndim == 1 else list(x)                    # one item per time
+              for x in _to_si(cone, t, a, adot, b, bdot, bddot, B_sing, f_a)]
+        dimless = zip(t.tolist(), a.tolist(), adot.tolist(), list(b), list(bdot), list(bddot),
+                      B_sing.tolist(), list(K_alpha_b), strict=True)
+        out = []
+        new = object.__new__
+        for (tk, ak, adk, bk, bdk, bddk, Bk, Kbk), *si_k in zip(dimless, *si, strict=True):
+            snap = new(cls)
+            snap._fill(stage, Bk, si_k, dict(t=tk, a=ak, adot=adk, b=bk, bdot=bdk, bddot=bddk,
+                                              B=Bk, K_alpha_b=Kbk, gamma=gamma))
+            out.append(snap)
+        return out
+
+
+def _to_si(cone: Cone, t, a, adot, b, bdot, bddot, B_sing, f_a):
+    """t, a, adot, b, bdot, bddot and the force in SI units, for one time (scalars and (N,))
+    or for K at once ((K,) and (K, N)): the same expression serves both."""
+    T_sc, R, V = cone.T_sc, cone.R, cone.V
+    if np.ndim(bddot) == 1:
+        bddot_f = bddot @ f_a
+    else:                        # one dot product per time, as for one time
+        bddot_f = np.matmul(bddot[:, None, :], np.asarray(f_a)[..., :, None])[:, 0, 0]
+    # Exact force F = 2 pi (a B + sum b''_n f_n(a)) (NOTES), scale rho V^2 R^2 / sin(beta).
+    F = 2 * math.pi * (a * B_sing + bddot_f) * cone.F_scale
+    return (t * T_sc, a * R, adot * R / T_sc, b * cone.w_scale, bdot * V, bddot * V / T_sc, F)
 
 
 class Solver:
@@ -134,15 +169,86 @@ class Solver:
         t = check_real("t", t, "(a finite time >= 0 s)")
         if not (math.isfinite(t) and t >= 0):
             raise ValueError(f"t must be a finite time >= 0 s, got {t!r}")
-        if self.status == "failed":
-            raise SolverError(f"the solver failed earlier: {self.message}")
+        self._check_alive()
         tau = t / self.cone.T_sc
         if self.closed_form:
             return self._closed_form_snapshot(tau)
+        self._check_forward(t, tau)
+        self._step_until(tau)
+        return self._snapshot(tau)
+
+    def sample(self, times) -> list:
+        """Integrate through the sorted times [s] (1-D, finite, >= 0, non-decreasing) and
+        return one Snapshot per time: `[advance_to(t) for t in times]` to rounding, at a
+        fraction of its cost.
+
+        The steps are the ones advance_to takes (the same `_step_until`) and each time is read
+        from the step that covers it, as advance_to would; only the conversion of the times
+        into states is batched: the root t(a) = tau (3.20) for all the impact-stage times
+        together (`_wetted_radii`), then `ImpactSystem.kinematics_many` and
+        `Penetration.states` over all of them, in chunks that bound the memory (the steps
+        covering some time are kept until then). Every time is computed from its own values
+        only, so how the caller groups the times into calls does not change the results."""
+        t = self._check_times(times)
+        self._check_alive()
+        tau = t / self.cone.T_sc
+        if self.closed_form:
+            return [self._closed_form_snapshot(x) for x in tau.tolist()]
+        if len(tau) == 0:
+            return []
+        self._check_forward(float(t[0]), float(tau[0]))
+        # Step through the times; `groups` remembers, per step that covers some of them, the
+        # step, t at its two ends (a step starts where the last one ended, at t_step_start)
+        # and the slice of times it covers; the times from i on lie in the penetration stage.
+        groups, i = [], 0
+        while i < len(tau):
+            self._step_until(float(tau[i]))
+            if self.penetration is None:                 # tau[i] <= t_step_end
+                j = max(i, int(np.searchsorted(tau, self.t_step_end, side="right")))
+            else:                                        # before t*: the last step, clamped
+                j = max(i, int(np.searchsorted(tau, self.t_star, side="left")))
+            if j > i:
+                groups.append((self.step, self.t_step_start, self.t_step_end, i, j))
+            i = j
+            if self.penetration is not None:
+                break
+        return self._impact_snapshots(tau[:i], groups) + self._penetration_snapshots(tau[i:])
+
+    @staticmethod
+    def _check_times(times) -> np.ndarray:
+        t = np.asarray(times)
+        if t.dtype.kind not in "iuf":
+            raise TypeError(f"times must hold real numbers (times >= 0 s), got an array of "
+                            f"dtype {t.dtype}")
+        t = t.astype(float)
+        if t.ndim != 1:
+            raise ValueError(f"times must be a 1-D array of times in s, got shape {t.shape}")
+        bad = ~np.isfinite(t) | ~(t >= 0)
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"times must hold finite times >= 0 s, got {float(t[k])!r} at "
+                             f"index {k}")
+        if np.any(np.diff(t) < 0):
+            k = int(np.flatnonzero(np.diff(t) < 0)[0])
+            raise ValueError(f"times must be sorted in increasing order, got times[{k}] = "
+                             f"{float(t[k])!r} > times[{k + 1}] = {float(t[k + 1])!r}")
+        return t
+
+    def _check_alive(self):
+        if self.status == "failed":
+            raise SolverError(f"the solver failed earlier: {self.message}")
+
+    def _check_forward(self, t: float, tau: float):
+        """The steps before the last one are gone: only times from its start on are known."""
         if self.step is not None and tau < self.t_step_start * (1 - 1e-14):
             raise ValueError(f"t = {t} s lies before the last step (t >= "
                              f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
                              "forward; restore a saved state or create a new Solver to go back")
+
+    def _step_until(self, tau: float):
+        """Take steps until the last one covers tau (t_step_end >= tau) or the impact stage is
+        over. The one place where a stepping failure becomes the solver's status and
+        message, for advance_to and sample alike."""
         try:
             while self.penetration is None and (self.step is None or tau > self.t_step_end):
                 self._take_step()
@@ -161,7 +267,6 @@ class Solver:
                 f"integration failed: {exc} (alpha = {self.alpha:.3g}, gamma = {self.gamma:.3g}, "
                 f"delta = {self.delta:.3g}: the inputs are too far apart in magnitude)")
             raise SolverError(self.message) from exc
-        return self._snapshot(tau)
 
     def _take_step(self):
         step = self.stepper.step()
@@ -244,6 +349,84 @@ class Solver:
         B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
         return Snapshot(self.cone, tau, 1, a, k.adot, y[:N], k.bdot, k.bddot,
                         B_sing, k.f, self.system.K_alpha @ y[:N], self.gamma)
+
+    def _wetted_radii(self, tau: np.ndarray, groups: list):
+        """a and y(a) at the impact-stage times tau, each inside the step that covers it
+        (`groups`, from sample): t(a) = tau by (3.20) for all the times at once.
+
+        `_a_at` does this for one time. Here each iteration moves all the unresolved times
+        together, with one vectorised Q look-up and one dense-output evaluation over all the
+        steps (`Step.y_each`): a safeguarded secant from the step's ends, through the last two
+        iterates while it stays inside the bracket, false position on the bracket otherwise
+        (bisection if that stalls too). A time stops on its own residual, step and bracket,
+        so its result does not depend on the other times sampled with it."""
+        N, K = self.n_modes, len(tau)
+        lo, hi, g_lo, g_hi = (np.empty(K) for _ in range(4))
+        for step, t0, t1, i, j in groups:
+            lo[i:j], hi[i:j] = step.a0, step.a1
+            g_lo[i:j], g_hi[i:j] = t0 - tau[i:j], t1 - tau[i:j]
+        dense = Step.y_each([g[0] for g in groups], [g[3] for g in groups] + [K])
+        a = np.where(g_hi <= 0, hi, lo)                  # at or past an end: as _a_at
+        Y = dense(np.arange(K), a)
+        prev_a, prev_g, cur_a, cur_g = lo.copy(), g_lo.copy(), hi.copy(), g_hi.copy()
+        act = np.flatnonzero((g_hi > 0) & (g_lo < 0))
+        eps = np.finfo(float).eps
+        Q_many = self.tables.hydro.Q_many
+        for _ in range(60):
+            if len(act) == 0:
+                break
+            lo_k, hi_k = lo[act], hi[act]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                x = cur_a[act] - cur_g[act] * (cur_a[act] - prev_a[act]) / \
+                    (cur_g[act] - prev_g[act])
+                fp = lo_k - g_lo[act] * (hi_k - lo_k) / (g_hi[act] - g_lo[act])
+            x = np.where((x > lo_k) & (x < hi_k), x,
+                         np.where((fp > lo_k) & (fp < hi_k), fp, 0.5 * (lo_k + hi_k)))
+            Yx = dense(act, x)
+            g = 0.25 * math.pi * x + (Yx[:, :N] * Q_many(x)).sum(axis=1) - tau[act]
+            a[act], Y[act] = x, Yx
+            below, above = g < 0, g > 0
+            lo[act[below]], g_lo[act[below]] = x[below], g[below]
+            hi[act[above]], g_hi[act[above]] = x[above], g[above]
+            step_size = np.abs(x - cur_a[act])
+            prev_a[act], prev_g[act] = cur_a[act], cur_g[act]
+            cur_a[act], cur_g[act] = x, g
+            done = (np.abs(g) <= 2 * eps * tau[act]) | (step_size <= 2 * eps * x) | \
+                (hi[act] - lo[act] <= 4 * eps * x)
+            act = act[~done]
+        return a, Y
+
+    def _chunks(self, K: int):
+        """Slices of at most a few thousand times: the batched tables and solves allocate
+        about (3 N^2 + 128 N) floats per time, kept to some 30 MB at once."""
+        N = self.n_modes
+        size = max(1, 4_000_000 // (3 * N * N + 128 * N + 512))
+        return (slice(i, min(i + size, K)) for i in range(0, K, size))
+
+    def _impact_snapshots(self, tau: np.ndarray, groups: list) -> list:
+        """Snapshots at the impact-stage times tau, as `_snapshot` makes them one by one."""
+        if len(tau) == 0:
+            return []
+        N, cone, gamma = self.n_modes, self.cone, self.gamma
+        a_all, Y_all = self._wetted_radii(tau, groups)
+        out = []
+        for c in self._chunks(len(tau)):
+            a, Y = a_all[c], Y_all[c]
+            k = self.system.kinematics_many(a, Y)
+            B_sing = 2.0 / math.pi * a * k.adot * k.num                 # (3.40)
+            out += Snapshot.many(cone, tau[c], 1, a, k.adot, Y[:, :N], k.bdot, k.bddot, B_sing,
+                                 k.f, k.K_alpha_b, gamma)
+        return out
+
+    def _penetration_snapshots(self, tau: np.ndarray) -> list:
+        """Snapshots at the times tau >= t*, as `_snapshot` makes them one by one."""
+        out = []
+        f1, cone, gamma = self.tables.hydro.f1, self.cone, self.gamma
+        for c in self._chunks(len(tau)):
+            b, bdot, bddot = self.penetration.states(tau[c])
+            Kb = np.matmul(self.system.K_alpha, b[..., None])[..., 0]      # as _snapshot
+            out += Snapshot.many(cone, tau[c], 2, 1.0, 0.0, b, bdot, bddot, 0.0, f1, Kb, gamma)
+        return out
 
     def _closed_form_snapshot(self, tau: float) -> Snapshot:
         """Rigid cone a = 4t/pi, B = 8a/pi^2 (3.43); quasi-static b under that load."""
