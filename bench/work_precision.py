@@ -165,7 +165,7 @@ def run_case(cone, n_modes, method="radau", options=None, model_name="shell", bu
         out.update(status="failed", message=f"{type(exc).__name__}: {str(exc)[:120]}",
                    cpu=time.process_time() - t0)
         return out
-    out.update(summ, cpu=time.process_time() - t0, nsteps=solver.nsteps)
+    out.update(summ, cpu=time.process_time() - t0, nsteps=solver.nsteps, nfev=solver.nfev)
     if record_steps:
         out["steps"] = sizes
     return out
@@ -530,7 +530,8 @@ def analyse_lines(jobs, results, section_filter=None):
             pts = []
             for spec, r in runs:
                 rec = {"setting": setting_label(spec), "cpu": r["cpu"], "status": r["status"],
-                       "message": r["message"]}
+                       "message": r["message"], "nsteps": r.get("nsteps", ""),
+                       "nfev": r.get("nfev", "")}
                 if ref["status"] == "ok" and r["status"] == "ok":
                     e = measure(r, ref)
                     rec["errors"] = e
@@ -874,15 +875,17 @@ def main(argv=None) -> int:
         for rec in p20["lines"].get("paper-rk4", []):
             if rec["setting"] == "da=0.0001" and rec["status"] == "ok":
                 rk4_1e4 = rec["cpu"]
+    radau_1e6 = cross.get(("case2", 20), {}).get("all", {}).get("radau", math.inf)
+    # The issue's wording: "at error 1e-6, N=20: default method >= 30x faster than paper-rk4
+    # at da=1e-4", the paper's own setting; the ratio of both at error 1e-6 is kept beside it.
     summary = {
-        "n20_vs_paper_rk4": ratio_vs(("case2", 20), "all", ["paper-rk4"]),
+        "n20_vs_paper_rk4": _ratio(rk4_1e4 or math.inf, radau_1e6),
         "n20_vs_best_solve_ivp": ratio_vs(("case2", 20), "all", SCIPY),
         "n60_vs_best_explicit": ratio_vs(("case2", 60), "all", EXPLICIT),
     }
     extra = {
-        "n20_vs_paper_rk4_da1e-4": _ratio(rk4_1e4 or math.inf,
-                                          cross.get(("case2", 20), {}).get("all", {})
-                                          .get("radau", math.inf)),
+        "n20_lead_over_explicit": ratio_vs(("case2", 20), "all", EXPLICIT),
+        "n20_vs_paper_rk4_at_1e-6": ratio_vs(("case2", 20), "all", ["paper-rk4"]),
         "n20_vs_paper_rk4_deflection": ratio_vs(("case2", 20), "deflection", ["paper-rk4"]),
         "n20_vs_best_solve_ivp_deflection": ratio_vs(("case2", 20), "deflection", SCIPY),
         "n60_vs_best_explicit_deflection": ratio_vs(("case2", 60), "deflection", EXPLICIT),
@@ -1018,17 +1021,22 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
     add("## Summary\n")
     add("| quantity | value | issue target |\n|---|---|---|")
     targets = {"n20_vs_paper_rk4": ">= 30", "n20_vs_best_solve_ivp": ">= 5",
-               "n60_vs_best_explicit": "> the N=20 lead over explicit methods",
+               "n60_vs_best_explicit": "> `n20_lead_over_explicit`",
                "plan_within_tol_fraction": ">= 0.95"}
     for k, v in summary.items():
         add(f"| `{k}` | {_fmt(v)} | {targets.get(k, '')} |")
     for k, v in extra.items():
         add(f"| `{k}` | {_fmt(v) if isinstance(v, float) else v} | |")
-    add("\n`n20_vs_paper_rk4`, `n20_vs_best_solve_ivp`, `n60_vs_best_explicit`: CPU at error "
-        "1e-6 on *all* measures of paper-rk4 / the best SciPy method / the best explicit method "
-        "(paper-rk4, RK45, DOP853) over that of the default radau, case 2 at V = 12 m/s. "
-        "`_da1e-4`: paper-rk4 at the paper's da = 1e-4 (far more accurate than 1e-6) against "
-        "radau at 1e-6. `_deflection`: on the maximum deflection alone.\n")
+    add("\nAll ratios are CPU(other) / CPU(default radau), case 2 at V = 12 m/s, the default "
+        "taken at error 1e-6 on *all* measures. `n20_vs_paper_rk4`: paper-rk4 at the paper's "
+        "da = 1e-4 (as the issue words the target; that run is far more accurate than 1e-6, "
+        "see its row below). `n20_vs_paper_rk4_at_1e-6`: paper-rk4 also at error 1e-6 (its "
+        "cheapest da reaching it). `n20_vs_best_solve_ivp`, `n60_vs_best_explicit`, "
+        "`n20_lead_over_explicit`: the best SciPy method / the best explicit method "
+        "(paper-rk4, RK45, DOP853), each at error 1e-6. `_deflection`: on the maximum "
+        "deflection alone. The *rhs* column of the run tables counts right-hand-side "
+        "evaluations (Radau's three stages count three): a machine-independent measure of "
+        "the work.\n")
 
     add("## Work-precision\n")
     for f in figs:
@@ -1050,12 +1058,14 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
             add(f"| {m} | {vals} | {_fmt(_ratio(cross[key]['all'][m], base))} |")
         add("")
         add("<details><summary>all runs</summary>\n")
-        add("| method | setting | status | CPU [s] | deflection | strain | force |")
-        add("|---|---|---|---|---|---|---|")
+        add("| method | setting | status | CPU [s] | steps | rhs | deflection | strain | "
+            "force |")
+        add("|---|---|---|---|---|---|---|---|---|")
         for m in METHOD_ORDER:
             for p in panels[key]["lines"].get(m, []):
                 e = p.get("errors", {})
                 add(f"| {m} | {p['setting']} | {p['status']} | {_fmt_cpu(p['cpu'])} | "
+                    f"{p.get('nsteps', '')} | {p.get('nfev', '')} | "
                     f"{_fmt(e.get('deflection'), 2)} | {_fmt(e.get('strain'), 2)} | "
                     f"{_fmt(e.get('force'), 2)} |")
         add("\n</details>\n")

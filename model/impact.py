@@ -37,8 +37,8 @@ class WagnerBreakdown(ArithmeticError):
 
 class Kinematics:
     """Everything the loads need at one instant of the impact stage (dimensionless)."""
-    __slots__ = ("a", "t", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num", "den",
-                 "K_alpha_b")
+    __slots__ = ("a", "t", "y", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num",
+                 "den", "K_alpha_b")
 
 
 class ImpactSystem:
@@ -56,10 +56,20 @@ class ImpactSystem:
         self.njev = 0
         self._stage_key = None
         self._at_cache = {}
+        self._last_kin = None
 
     # ---------------------------------------------------------------- core
     def kinematics(self, a: float, y: np.ndarray, check: bool = True) -> Kinematics:
-        """The state at (a, y); with `check`, both terms of (3.37) must be positive."""
+        """The state at (a, y); with `check`, both terms of (3.37) must be positive.
+
+        The last result is remembered: a step's end point is evaluated by the stepper (its
+        slope for the next step) and then checked by the solver, at the same (a, y)."""
+        last = self._last_kin
+        if last is not None and last.a == a and np.array_equal(last.y, y):
+            if check and not (last.num > 0.0 and last.den > 0.0
+                              and math.isfinite(last.num * last.den)):
+                self._breakdown(a, last.b, last.Q, last.num, last.den)
+            return last
         N, g = self.N, self.gamma
         Q, dQ, S, f = self._at(a)
         M = self.eye + g * S
@@ -75,6 +85,8 @@ class ImpactSystem:
         k.adot = num / den
         k.t = 0.25 * math.pi * a + b @ Q
         k.bddot = None
+        k.y = np.array(y, dtype=float)           # a copy: callers may change y in place
+        self._last_kin = k
         return k
 
     def kinematics_many(self, a: np.ndarray, Y: np.ndarray) -> Kinematics:

@@ -15,6 +15,8 @@ where the caller wants output, so results do not depend on the output grid.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.linalg import lapack
 
@@ -227,11 +229,18 @@ _T = np.array([[0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
 _TI = np.array([[4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
                 [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
                 [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
+_TI_COMPLEX = _TI[1] + 1j * _TI[2]
 # Collocation polynomial through the stages: y0 + sum_k (Z^T P)[:, k] s^(k+1)
 _P = np.array([[13 / 3 + 7 * _S6 / 3, -23 / 3 - 22 * _S6 / 3, 10 / 3 + 5 * _S6],
                [13 / 3 - 7 * _S6 / 3, -23 / 3 + 22 * _S6 / 3, 10 / 3 - 5 * _S6],
                [1 / 3, -8 / 3, 10 / 3]])
 _NEWTON_MAXITER = 6
+
+
+def _rms(x: np.ndarray) -> float:
+    """Root mean square (np.mean's wrapper costs more than the arithmetic at this size)."""
+    x = x.reshape(-1)
+    return math.sqrt(float(x @ x) / x.size)
 
 
 class Radau5:
@@ -279,11 +288,11 @@ class Radau5:
             if not np.all(np.isfinite(F)):
                 return False, Z, None
             f_r = F.T @ _TI[0] - _MU_REAL / h * W[0]
-            f_c = F.T @ (_TI[1] + 1j * _TI[2]) - _MU_COMPLEX / h * (W[1] + 1j * W[2])
+            f_c = F.T @ _TI_COMPLEX - _MU_COMPLEX / h * (W[1] + 1j * W[2])
             d_r = lu_solve(lu_r, f_r)
             d_c = lu_solve(lu_c, f_c)
             dW = np.array([d_r, d_c.real, d_c.imag])
-            dW_norm = np.sqrt(np.mean((dW / scale) ** 2))
+            dW_norm = _rms(dW / scale)
             if dW_old is not None:
                 rate = dW_norm / dW_old
                 if rate >= 1 or rate ** (_NEWTON_MAXITER - k) / (1 - rate) * dW_norm > \
@@ -335,14 +344,14 @@ class Radau5:
             lu_r = self.LU[0]
             err = lu_solve(lu_r, err0)
             scale = self._scale(y, y1)
-            err_norm = np.sqrt(np.mean((err / scale) ** 2))
+            err_norm = _rms(err / scale)
             if err_norm > 1:
                 # Hairer's refinement for the first rejected step: damp the stiff error part.
                 try:
                     err2 = lu_solve(lu_r, self.sys.rhs(a, y + err) + ZE)
                     if np.all(np.isfinite(err2)):
                         err = err2
-                        err_norm = np.sqrt(np.mean((err / scale) ** 2))
+                        err_norm = _rms(err / scale)
                 except ArithmeticError:
                     pass
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + 4)

@@ -88,7 +88,8 @@ class ChebyshevPanels:
 
         T_k(t) = cos(k arccos t): one vectorised call, several times faster than the
         recurrence of chebvander on the solver's hot path."""
-        theta = np.arccos(np.clip(np.asarray(t, dtype=float), -1.0, 1.0))
+        # np.minimum/np.maximum: np.clip's Python wrapper costs more than the arithmetic here
+        theta = np.arccos(np.minimum(np.maximum(np.asarray(t, dtype=float), -1.0), 1.0))
         return np.cos(theta[..., None] * self._k)
 
     @property

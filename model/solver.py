@@ -272,8 +272,7 @@ class Solver:
         step = self.stepper.step()
         if not np.all(np.isfinite(step.y1)):
             raise SolverError(f"non-finite state at a/R = {step.a1:.6g} ({self.method})")
-        self.system.kinematics(step.a1, step.y1, check=True)     # raises WagnerBreakdown
-        t1 = self._time(step.a1, step.y1)
+        t1 = self.system.kinematics(step.a1, step.y1, check=True).t  # raises WagnerBreakdown
         if t1 <= self.t_step_end - 1e-15:
             raise WagnerBreakdown(f"time decreased along the impact stage at a/R = "
                                   f"{step.a1:.6g}: the Wagner condition has broken down",
