@@ -887,6 +887,9 @@ def main(argv=None) -> int:
         "n20_lead_over_explicit": ratio_vs(("case2", 20), "all", EXPLICIT),
         "n20_vs_paper_rk4_at_1e-6": ratio_vs(("case2", 20), "all", ["paper-rk4"]),
         "n20_vs_paper_rk4_deflection": ratio_vs(("case2", 20), "deflection", ["paper-rk4"]),
+        "n20_vs_paper_rk4_da1e-4_deflection": _ratio(
+            rk4_1e4 or math.inf,
+            cross.get(("case2", 20), {}).get("deflection", {}).get("radau", math.inf)),
         "n20_vs_best_solve_ivp_deflection": ratio_vs(("case2", 20), "deflection", SCIPY),
         "n60_vs_best_explicit_deflection": ratio_vs(("case2", 60), "deflection", EXPLICIT),
         "case1_n20_vs_paper_rk4": ratio_vs(("case1", 20), "all", ["paper-rk4"]),
@@ -1036,7 +1039,10 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         "(paper-rk4, RK45, DOP853), each at error 1e-6. `_deflection`: on the maximum "
         "deflection alone. The *rhs* column of the run tables counts right-hand-side "
         "evaluations (Radau's three stages count three): a machine-independent measure of "
-        "the work.\n")
+        "the work. Why the N = 20 targets are out of reach of Radau IIA(5) (observed order, "
+        "error split between the stages, stiffness at that accuracy): "
+        "[radau_order.md](radau_order.md), made by `python bench/radau_order.py --out "
+        "docs/radau_order.md`.\n")
 
     add("## Work-precision\n")
     for f in figs:
