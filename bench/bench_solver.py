@@ -2,8 +2,9 @@
 
 Case 2 (steel cone, beta = 10 deg), V = 12 m/s, N = 20 modes, impact + penetration stage up to
 t = 3 T_sc. Error metric: the relative error of the largest deflection max |w(x, t)| over a
-fixed grid of 601 times in [0, 3 T_sc] and 400 points x in [0, R], against the default method
-("radau") at rtol = 1e-12.
+fixed grid of 601 times in [0, 3 T_sc] and 400 points x in [0, R], against the order-5 "radau"
+at rtol = 1e-12 (the default is "radau13", Radau IIA of order 13: the reference is another
+method).
 
 Methods: the paper's RK4 in a at da = 1e-4 (the baseline); the default method over a ladder of
 rtol; each scipy.integrate method over a ladder of rtol. For each ladder the chosen rtol is the
@@ -42,7 +43,9 @@ def half_decades(lo_exp: float, hi_exp: float):
     return [float(10.0 ** -k) for k in np.arange(lo_exp, hi_exp + 0.25, 0.5)]
 
 
-LADDERS = {"radau": half_decades(2, 11), **{m: half_decades(2, 11) for m in SCIPY}}
+# the default (Radau IIA order 13), the order-5 radau it replaced, and scipy's methods
+LADDERS = {model.DEFAULT_METHOD: half_decades(2, 11), "radau": half_decades(2, 11),
+           **{m: half_decades(2, 11) for m in SCIPY}}
 
 
 class Case:

@@ -22,7 +22,8 @@ Definitions
 * CPU at error 1e-6: the cheapest CPU on a method's work-precision line (log-log
   interpolation between neighbouring runs of its ladder, loose to tight) whose error is
   <= 1e-6; a method whose line never reaches 1e-6 has none ("not reached"). Ratios are
-  CPU(other) / CPU(default "radau").
+  CPU(other) / CPU(the default method, model.DEFAULT_METHOD = "radau13"). The references are
+  computed with the order-5 "radau", a different method from the default.
 * Failed runs are drawn as x at the top of the charts and listed under "Omissions".
 """
 
@@ -58,9 +59,12 @@ from model.wetdry import REGIME_THRESHOLDS                            # noqa: E4
 TARGET = 1e-6
 SCIPY = ("RK45", "DOP853", "Radau", "BDF", "LSODA")
 EXPLICIT = ("paper-rk4", "RK45", "DOP853")
-METHOD_ORDER = ("radau", "paper-rk4") + SCIPY
-COLORS = {"radau": "k", "paper-rk4": "tab:red", "RK45": "tab:blue", "DOP853": "tab:cyan",
-          "Radau": "tab:green", "BDF": "tab:olive", "LSODA": "tab:purple"}
+DEFAULT = model.DEFAULT_METHOD
+RADAU_FAMILY = ("radau13", "radau9", "radau")          # Radau IIA of order 13, 9, 5
+METHOD_ORDER = RADAU_FAMILY + ("paper-rk4",) + SCIPY
+COLORS = {"radau13": "k", "radau9": "tab:gray", "radau": "tab:brown", "paper-rk4": "tab:red",
+          "RK45": "tab:blue", "DOP853": "tab:cyan", "Radau": "tab:green", "BDF": "tab:olive",
+          "LSODA": "tab:purple"}
 MEASURES = ("deflection", "strain", "force", "all")
 UNSTABLE_ERROR = 0.5          # a finished run this far off is unstable, not merely inaccurate
 CASE1_PLANE = dict(E=1.2e11, rho_s=2700.0, nu=0.3, rho=1000.0, R=0.128,
@@ -92,7 +96,8 @@ CONFIG = {
         wp_panels=[("case2", 20), ("case2", 60), ("case1", 20)],
         radau=(1e-6, 1e-7, 1e-8, 1e-9), scipy=(1e-6, 1e-8),
         rk4_factors=(1.3, 0.8, 0.4), rk4_extra=(1e-4,),
-        growth_N=(10, 20, 40, 60), growth_methods=("radau", "paper-rk4", "DOP853", "LSODA"),
+        growth_N=(10, 20, 40, 60),
+        growth_methods=("radau13", "radau", "paper-rk4", "DOP853", "LSODA"),
         growth_radau=(1e-8, 1e-9), growth_scipy=(1e-6, 1e-8), growth_rk4=(0.8, 0.4, 0.2),
         scipy_big=(1e-6,),
         table_N=(5, 10, 20, 40), stab_N=(10, 20, 40), stab_iter=3,
@@ -342,7 +347,7 @@ def job_proof(spec: dict) -> dict:
            "ref_cpu": ref["cpu"], "ref_message": ref["message"]}
     if ref["status"] != "ok":
         return out
-    default = run_case(cone, 20, "radau", {"rtol": 1e-8})
+    default = run_case(cone, 20, DEFAULT, {"rtol": 1e-8})
     out["default_cpu"] = default["cpu"]
     out["plans"] = []
     for name, outputs, tol, metric in PROOF_CONFIGS:
@@ -380,7 +385,7 @@ def wp_jobs(cfg, cone, case, n_modes, budget, section="wp"):
     methods = METHOD_ORDER if section == "wp" else cfg["growth_methods"]
     law = rk4_law(cone, n_modes)
     for m in methods:
-        if m == "radau":
+        if m in RADAU_FAMILY:
             settings = [{"rtol": r} for r in sorted(radau, reverse=True)]
         elif m == "paper-rk4":
             das = sorted({min(0.1, f * law) for f in factors} |
@@ -867,7 +872,7 @@ def main(argv=None) -> int:
     def ratio_vs(key, meas, others):
         c = cross.get(key, {}).get(meas, {})
         best = min((c.get(m, math.inf) for m in others), default=math.inf)
-        return _ratio(best, c.get("radau", math.inf))
+        return _ratio(best, c.get(DEFAULT, math.inf))
 
     rk4_1e4 = None
     p20 = panels.get(("case2", 20))
@@ -875,11 +880,11 @@ def main(argv=None) -> int:
         for rec in p20["lines"].get("paper-rk4", []):
             if rec["setting"] == "da=0.0001" and rec["status"] == "ok":
                 rk4_1e4 = rec["cpu"]
-    radau_1e6 = cross.get(("case2", 20), {}).get("all", {}).get("radau", math.inf)
+    default_1e6 = cross.get(("case2", 20), {}).get("all", {}).get(DEFAULT, math.inf)
     # The issue's wording: "at error 1e-6, N=20: default method >= 30x faster than paper-rk4
     # at da=1e-4", the paper's own setting; the ratio of both at error 1e-6 is kept beside it.
     summary = {
-        "n20_vs_paper_rk4": _ratio(rk4_1e4 or math.inf, radau_1e6),
+        "n20_vs_paper_rk4": _ratio(rk4_1e4 or math.inf, default_1e6),
         "n20_vs_best_solve_ivp": ratio_vs(("case2", 20), "all", SCIPY),
         "n60_vs_best_explicit": ratio_vs(("case2", 60), "all", EXPLICIT),
     }
@@ -889,11 +894,13 @@ def main(argv=None) -> int:
         "n20_vs_paper_rk4_deflection": ratio_vs(("case2", 20), "deflection", ["paper-rk4"]),
         "n20_vs_paper_rk4_da1e-4_deflection": _ratio(
             rk4_1e4 or math.inf,
-            cross.get(("case2", 20), {}).get("deflection", {}).get("radau", math.inf)),
+            cross.get(("case2", 20), {}).get("deflection", {}).get(DEFAULT, math.inf)),
         "n20_vs_best_solve_ivp_deflection": ratio_vs(("case2", 20), "deflection", SCIPY),
         "n60_vs_best_explicit_deflection": ratio_vs(("case2", 60), "deflection", EXPLICIT),
         "case1_n20_vs_paper_rk4": ratio_vs(("case1", 20), "all", ["paper-rk4"]),
         "case1_n20_vs_best_solve_ivp": ratio_vs(("case1", 20), "all", SCIPY),
+        "n20_vs_radau5": ratio_vs(("case2", 20), "all", ["radau"]),
+        "n60_vs_radau5": ratio_vs(("case2", 60), "all", ["radau"]),
     }
 
     # ------------------------------------------------------------------ cost growth
@@ -1030,13 +1037,15 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         add(f"| `{k}` | {_fmt(v)} | {targets.get(k, '')} |")
     for k, v in extra.items():
         add(f"| `{k}` | {_fmt(v) if isinstance(v, float) else v} | |")
-    add("\nAll ratios are CPU(other) / CPU(default radau), case 2 at V = 12 m/s, the default "
+    add(f"\nAll ratios are CPU(other) / CPU(default {DEFAULT}, Radau IIA of order 13), case 2 at "
+        "V = 12 m/s, the default "
         "taken at error 1e-6 on *all* measures. `n20_vs_paper_rk4`: paper-rk4 at the paper's "
         "da = 1e-4 (as the issue words the target; that run is far more accurate than 1e-6, "
         "see its row below). `n20_vs_paper_rk4_at_1e-6`: paper-rk4 also at error 1e-6 (its "
         "cheapest da reaching it). `n20_vs_best_solve_ivp`, `n60_vs_best_explicit`, "
         "`n20_lead_over_explicit`: the best SciPy method / the best explicit method "
-        "(paper-rk4, RK45, DOP853), each at error 1e-6. `_deflection`: on the maximum "
+        "(paper-rk4, RK45, DOP853), each at error 1e-6. `_vs_radau5`: the order-5 radau, the "
+        "default before radau13 (`radau9` is order 9). `_deflection`: on the maximum "
         "deflection alone. The *rhs* column of the run tables counts right-hand-side "
         "evaluations (Radau's three stages count three): a machine-independent measure of "
         "the work. Why the N = 20 targets are out of reach of Radau IIA(5) (observed order, "
@@ -1054,9 +1063,9 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         add(f"### {key[0]}, N = {key[1]} (reference: radau {panels[key]['ref_setting']}, "
             f"{panels[key]['ref']['cpu']:.2f} s)\n")
         add("| method | " + " | ".join(f"CPU at 1e-6, {m} [s]" for m in MEASURES) +
-            " | ratio to radau (all) |")
+            f" | ratio to {DEFAULT} (all) |")
         add("|---" * (len(MEASURES) + 2) + "|")
-        base = cross[key]["all"].get("radau", math.inf)
+        base = cross[key]["all"].get(DEFAULT, math.inf)
         for m in METHOD_ORDER:
             if m not in cross[key]["all"]:
                 continue
@@ -1135,8 +1144,9 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         f"{cfg['proof_beta']} deg x {cfg['proof_hR']} x {cfg['proof_ratio']}; {nref} with a "
         f"reference (the others break down and are listed under omissions). Each plan is run "
         "and its measured error compared with the full shell (N = 20, radau rtol 1e-9). CPU "
-        "saved: the plan plus its run against the default run (shell, N = 20, radau rtol "
-        "1e-8) of the same scenes.\n")
+        f"saved: the plan plus its run against the default run (shell, N = 20, {DEFAULT} rtol "
+        "1e-8) of the same scenes. The plan itself runs the order-5 radau, whose error it is "
+        "calibrated on (model/fidelity.py).\n")
     add("| plan | scenes | within tolerance | fraction | worst measured/tol | models chosen | "
         "CPU plan+run [s] | CPU default [s] | saved |")
     add("|---|---|---|---|---|---|---|---|---|")

@@ -9,6 +9,11 @@ where the caller wants output, so results do not depend on the output grid.
 * "radau": Radau IIA of order 5 (Hairer & Wanner's RADAU5, as in scipy's Radau) with the
   analytic rank-one Jacobian of impact.py and the three stages evaluated in one batched
   call. A-stable, so its step is set by accuracy, not by the N^-2 stability bound.
+* "radau13" (the default) and "radau9": Radau IIA with 7 and 5 stages, orders 13 and 9, the
+  same step control, Jacobian and batched stages. At the accuracy the strains and the force
+  need, the high modes are resolved with steps of the order of their period, where the
+  order pays: ~55 steps instead of ~330 for 1e-6 on the gauge strain at N = 20
+  (docs/performance.md).
 * "RK45", "DOP853", "Radau", "BDF", "LSODA": scipy.integrate's solvers (the Jacobian is
   passed to the implicit ones), for comparison.
 """
@@ -44,9 +49,10 @@ def lu_solve(lu_piv, b):
 __all__ = ["METHODS", "Step", "make_stepper", "DEFAULT_METHOD", "check_options",
            "RTOL_RANGE", "ATOL_RANGE", "DA_RANGE"]
 
-DEFAULT_METHOD = "radau"
-# 1e-9: the force, which weighs the high modes by lambda^4 / alpha through b'', then agrees
-# with the paper's converged RK4 to ~4e-8; the deflection is then good to ~1e-10.
+DEFAULT_METHOD = "radau13"        # order 13: see the module docstring and docs/performance.md
+# 1e-9: the force, which weighs the high modes by lambda^4 / alpha through b'', and the gauge
+# strain are then good to ~2e-8 and ~4e-8 of their peaks, the deflection to ~2e-11 (radau13,
+# case 2, N = 20, against radau at rtol 1e-12: bench/work_precision.py).
 DEFAULT_RTOL = 1e-9
 RTOL_RANGE = (1e-13, 1e-1)     # rtol in [1e-13, 0.1)
 ATOL_RANGE = (0.0, 1e-1)       # atol in (0, 0.1): b and q are O(1e-3 .. 1) in the paper's scales
@@ -246,6 +252,13 @@ def _rms(x: np.ndarray) -> float:
 class Radau5:
     """Adaptive Radau IIA of order 5 in a, with the analytic Jacobian and batched stages."""
 
+    stages = 3
+    nodes = _C                    # c_i
+    error_weights = _E            # the embedded error estimate (Hairer & Wanner IV.8)
+    dense_matrix = _P             # collocation polynomial from the stage values
+    exponent = -0.25              # the estimate is O(h^(stages + 1))
+    _powers = np.arange(1, 4)[:, None]
+
     def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
                  first_step: float = 1e-3, **_):
         rtol, atol = check_rtol(rtol), check_atol(atol)
@@ -282,7 +295,7 @@ class Radau5:
         Z = Z0
         lu_r, lu_c = self.LU
         dW_old, rate = None, None
-        ch = a + h * _C
+        ch = a + h * self.nodes
         for k in range(_NEWTON_MAXITER):
             F = self.sys.rhs_many(ch, y + Z)
             if not np.all(np.isfinite(F)):
@@ -322,7 +335,8 @@ class Radau5:
                 raise last_error or ArithmeticError(f"Radau step size underflow at a = {a:.6g}")
             if self.LU is None or self.h_lu != h:
                 self._factor(h)
-            Z0 = np.zeros((3, self.n)) if self.Z_prev is None else self._extrapolate(h)
+            Z0 = np.zeros((self.stages, self.n)) if self.Z_prev is None else \
+                self._extrapolate(h)
             scale = self._scale(y, y)
             try:
                 ok, Z, rate = self._newton(h, Z0, scale)
@@ -339,7 +353,7 @@ class Radau5:
                 self.nrejected += 1
                 continue
             y1 = y + Z[-1]
-            ZE = Z.T @ _E / h
+            ZE = Z.T @ self.error_weights / h
             err0 = f + ZE
             lu_r = self.LU[0]
             err = lu_solve(lu_r, err0)
@@ -356,15 +370,15 @@ class Radau5:
                     pass
             safety = 0.9 * (2 * _NEWTON_MAXITER + 1) / (2 * _NEWTON_MAXITER + 4)
             if err_norm > 1:
-                h *= max(0.2, safety * err_norm ** -0.25)
+                h *= max(0.2, safety * err_norm ** self.exponent)
                 self.nrejected += 1
                 continue
             break
-        factor = 10.0 if err_norm == 0 else min(10.0, safety * err_norm ** -0.25)
+        factor = 10.0 if err_norm == 0 else min(10.0, safety * err_norm ** self.exponent)
         a1 = a + h
         if abs(a1 - 1.0) < 1e-12:
             a1 = 1.0
-        coef = np.vstack([y[None], (Z.T @ _P).T])
+        coef = np.vstack([y[None], (Z.T @ self.dense_matrix).T])
         step = Step(a, a1, y, y1, coef=coef)
         self.Z_prev, self.h_prev = Z, h
         self.a, self.y = a1, y1
@@ -398,10 +412,121 @@ class Radau5:
 
     def _extrapolate(self, h):
         """Initial guess for Z from the previous step's collocation polynomial."""
-        s = (self.h_prev + h * _C) / self.h_prev
-        Qp = self.Z_prev.T @ _P                           # (n, 3)
-        poly = Qp @ np.array([s, s**2, s**3])             # values at the new stages (n, 3)
+        s = (self.h_prev + h * self.nodes) / self.h_prev
+        Qp = self.Z_prev.T @ self.dense_matrix            # (n, stages)
+        poly = Qp @ s ** self._powers                     # values at the new stages
         return (poly - self.Z_prev[-1][:, None]).T
+
+
+def radau_iia_coefficients(stages: int) -> dict:
+    """Radau IIA with `stages` (odd) stages, order 2 stages - 1, in the form Radau5 uses.
+
+    Nodes: the roots of P_s(2c - 1) - P_(s-1)(2c - 1); A from the collocation conditions;
+    A^-1 = V diag(mu) V^-1 with one real mu and (s - 1)/2 conjugate pairs (the Newton
+    iteration then solves one real and (s - 1)/2 complex n x n systems); the embedded
+    estimate is Hairer's: y^ - y1 = gamma0 h f0 + sum e_i Z_i with gamma0 = 1/mu_real and an
+    embedded method of order s. For stages = 3 this gives Radau5's constants (tested)."""
+    from numpy.polynomial import legendre
+    leg = np.zeros(stages + 1)
+    leg[stages], leg[stages - 1] = 1.0, -1.0
+    c = (np.sort(legendre.legroots(leg).real) + 1.0) / 2.0
+    c[-1] = 1.0
+    k = np.arange(stages)
+    vander_inv = np.linalg.inv(c[:, None] ** k)               # Lagrange basis coefficients
+    A = (c[:, None] ** (k + 1) / (k + 1)) @ vander_inv
+    mu, V = np.linalg.eig(np.linalg.inv(A))
+    i_real = int(np.argmin(np.abs(mu.imag)))
+    pairs = [j for j in range(stages) if j != i_real and mu[j].imag < 0]
+    VI = np.linalg.inv(V)
+    mu_real = float(mu[i_real].real)
+    rhs = 1.0 / (k + 1.0)
+    rhs[0] -= 1.0 / mu_real
+    b_hat = np.linalg.solve(c[None, :] ** k[:, None], rhs)
+    error_weights = mu_real * np.linalg.solve(A.T, b_hat - A[-1])
+    dense = np.linalg.inv(c[:, None] ** (k + 1)).T
+    out = dict(nodes=c, mu_complex=mu[pairs], error_weights=error_weights, dense_matrix=dense,
+               V_real=V[:, i_real].real, VI_real=VI[i_real].real, V_complex=V[:, pairs],
+               VI_complex=VI[pairs])
+    # Contiguous copies: a strided view (.real of a complex array) is multiplied by another
+    # BLAS path than its copy, so a state restored from a (contiguous) deep copy would not
+    # repeat the run to the last bit.
+    out = {key: np.ascontiguousarray(v) for key, v in out.items()}
+    out["mu_real"] = mu_real
+    return out
+
+
+class RadauIIA(Radau5):
+    """Radau IIA of higher order (stages = 5: order 9; 7: order 13), Radau5's step control,
+    Jacobian and dense output with the constants of `radau_iia_coefficients`.
+
+    At the accuracy the loads need, the high modes are resolved with steps of the order of
+    their period, where the order of the method pays: at N = 20 and error 1e-6 on the gauge
+    strain, order 13 takes ~55 steps where order 5 takes ~330 (docs/performance.md)."""
+
+    stages = 7
+
+    def __init__(self, system, y0, **options):
+        super().__init__(system, y0, **options)
+        k = _radau_constants(self.stages)
+        self.nodes, self.error_weights = k["nodes"], k["error_weights"]
+        self.dense_matrix, self._powers = k["dense_matrix"], np.arange(1, self.stages + 1)[:, None]
+        self.exponent = -1.0 / (self.stages + 1)
+        self._k = k
+
+    def _factor(self, h):
+        k, eye = self._k, np.eye(self.n)
+        self.LU = [lu_factor(k["mu_real"] / h * eye - self.J)] + \
+            [lu_factor(m / h * eye - self.J) for m in k["mu_complex"]]
+        self.h_lu = h
+        self.nlu += 1
+
+    def _newton(self, h, Z0, scale):
+        """Simplified Newton in the eigen-coordinates W = V^-1 Z of A^-1 (Radau5's, with one
+        complex block per conjugate pair)."""
+        k = self._k
+        a, y = self.a, self.y
+        VI_r, VI_c, mu_r, mu_c = k["VI_real"], k["VI_complex"], k["mu_real"], k["mu_complex"]
+        w_r, w_c = VI_r @ Z0, VI_c @ Z0
+        Z = Z0
+        lu_r, lu_c = self.LU[0], self.LU[1:]
+        scale_all = np.tile(scale, self.stages)
+        dW_old, rate = None, None
+        ch = a + h * self.nodes
+        for it in range(_NEWTON_MAXITER):
+            F = self.sys.rhs_many(ch, y + Z)
+            if not np.all(np.isfinite(F)):
+                return False, Z, None
+            d_r = lu_solve(lu_r, VI_r @ F - mu_r / h * w_r)
+            f_c = VI_c @ F - (mu_c / h)[:, None] * w_c
+            d_c = np.array([lu_solve(lu, f) for lu, f in zip(lu_c, f_c, strict=True)])
+            dW_norm = _rms(np.concatenate([d_r, d_c.real.ravel(), d_c.imag.ravel()])
+                           / scale_all)
+            if dW_old is not None:
+                rate = dW_norm / dW_old
+                if rate >= 1 or rate ** (_NEWTON_MAXITER - it) / (1 - rate) * dW_norm > \
+                        self.newton_tol:
+                    return False, Z, rate
+            w_r, w_c = w_r + d_r, w_c + d_c
+            Z = np.outer(k["V_real"], w_r) + 2.0 * (k["V_complex"] @ w_c).real
+            self._n_iter = it + 1
+            if dW_norm == 0 or (rate is not None and rate / (1 - rate) * dW_norm <
+                                self.newton_tol):
+                return True, Z, rate
+            dW_old = dW_norm
+        return False, Z, rate
+
+
+class Radau9(RadauIIA):
+    stages = 5
+
+
+_RADAU_CONSTANTS = {}
+
+
+def _radau_constants(stages: int) -> dict:
+    if stages not in _RADAU_CONSTANTS:
+        _RADAU_CONSTANTS[stages] = radau_iia_coefficients(stages)
+    return _RADAU_CONSTANTS[stages]
 
 
 class ScipyStepper:
@@ -438,6 +563,8 @@ class ScipyStepper:
 METHODS = {
     "paper-rk4": RK4,
     "radau": Radau5,
+    "radau9": Radau9,
+    "radau13": RadauIIA,
     **{name: (lambda sys, y0, _m=name, **kw: ScipyStepper(sys, y0, _m, **kw))
        for name in ("RK45", "DOP853", "Radau", "BDF", "LSODA")},
 }

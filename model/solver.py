@@ -98,7 +98,8 @@ def _to_si(cone: Cone, t, a, adot, b, bdot, bddot, B_sing, f_a):
 class Solver:
     """Advance the water entry of `cone` to any time.
 
-    method: one of METHODS ("radau" by default; "paper-rk4" takes `da`; scipy's "RK45",
+    method: one of METHODS ("radau13", Radau IIA of order 13, by default; "radau9", "radau"
+    (orders 9 and 5); "paper-rk4" takes `da`; scipy's "RK45",
     "DOP853", "Radau", "BDF", "LSODA" take `rtol`). model: "shell" (the paper's cone),
     "plate" (Scolan's model: delta = 0), "quasistatic" (the rigid cone's load on the static
     shell, no inertia) or "rigid" (closed form, b = 0); the last two need no integration.

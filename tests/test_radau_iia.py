@@ -1,0 +1,139 @@
+"""Radau IIA of higher order (model.integrators.RadauIIA: "radau9", "radau13", the default).
+
+Checked against things outside the code: Hairer & Wanner's published RADAU5 constants (which
+model.integrators also carries as literals), the collocation order conditions, the observed
+convergence order on a linear oscillator with its exact solution, and the water-entry
+solution of the order-5 radau at a tight tolerance (another method)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+import model
+from model import integrators as I
+from model.cone import Cone
+
+
+def test_three_stages_give_the_published_radau5_constants():
+    k = I.radau_iia_coefficients(3)
+    s6 = math.sqrt(6.0)
+    np.testing.assert_allclose(k["nodes"], [(4 - s6) / 10, (4 + s6) / 10, 1.0], rtol=1e-14)
+    # Hairer & Wanner, RADAU5: u1 = 1/gamma = 3 + 3^(2/3) - 3^(1/3), the complex pair
+    # alpha +- i beta with alpha = 3 + (3^(1/3) - 3^(2/3))/2, beta = (3^(5/6) + 3^(7/6))/2
+    assert abs(k["mu_real"] - (3 + 3 ** (2 / 3) - 3 ** (1 / 3))) < 1e-13
+    alpha = 3 + 0.5 * (3 ** (1 / 3) - 3 ** (2 / 3))
+    beta = 0.5 * (3 ** (5 / 6) + 3 ** (7 / 6))
+    assert abs(k["mu_complex"][0] - complex(alpha, -beta)) < 1e-13
+    np.testing.assert_allclose(k["error_weights"],
+                               np.array([-13 - 7 * s6, -13 + 7 * s6, -1]) / 3, rtol=1e-13)
+
+
+@pytest.mark.parametrize("stages", [5, 7])
+def test_nodes_weights_and_embedded_method_satisfy_their_order_conditions(stages):
+    k = I.radau_iia_coefficients(stages)
+    c = k["nodes"]
+    assert c[-1] == 1.0 and np.all(np.diff(c) > 0) and c[0] > 0
+    # b = last row of A; quadrature exact to degree 2s - 2 (order 2s - 1), not beyond
+    # Rebuild A from the collocation definition with numpy's polynomial tools.
+    A = np.array([[np.polynomial.Polynomial.fromroots(np.delete(c, j)).integ()(ci) /
+                   np.polynomial.Polynomial.fromroots(np.delete(c, j))(c[j])
+                   for j in range(stages)] for ci in c])
+    b = A[-1]
+    for q in range(1, 2 * stages):
+        assert abs(b @ c ** (q - 1) - 1.0 / q) < 1e-12, q
+    assert abs(b @ c ** (2 * stages - 1) - 1.0 / (2 * stages)) > 1e-10
+    # the embedded method y^ = y0 + h (gamma0 f0 + sum b^_i f_i), gamma0 = 1/mu_real, behind
+    # the error weights (E = mu_real A^-T (b^ - b)) has order `stages`
+    b_hat = b + A.T @ (k["error_weights"] / k["mu_real"])
+    for q in range(1, stages + 1):
+        assert abs(b_hat @ c ** (q - 1) + (q == 1) / k["mu_real"] - 1.0 / q) < 1e-10, q
+    # the eigenvalues of A^-1 used by the Newton iteration
+    mu = np.linalg.eigvals(np.linalg.inv(A))
+    assert np.min(np.abs(mu - k["mu_real"])) < 1e-9
+    for m in k["mu_complex"]:
+        assert np.min(np.abs(mu - m)) < 1e-9 and m.imag < 0
+
+
+class Oscillator:
+    """y' = L y on a in [0, 1], L with eigenvalues +- 30 i and -2 +- 5 i: the ImpactSystem
+    interface the steppers use, with the exact solution expm(L a) y0."""
+
+    def __init__(self):
+        blocks = [np.array([[0.0, 30.0], [-30.0, 0.0]]), np.array([[-2.0, 5.0], [-5.0, -2.0]])]
+        self.L = np.block([[blocks[0], np.zeros((2, 2))], [np.zeros((2, 2)), blocks[1]]])
+        self.nfev = self.njev = 0
+
+    def rhs(self, a, y):
+        return self.L @ y
+
+    def rhs_many(self, a, Y):
+        return Y @ self.L.T
+
+    def jacobian(self, a, y):
+        return self.L.copy()
+
+    def typical_scales(self):
+        return 1.0, 1.0
+
+
+def _fixed_step_error(cls, h):
+    class Fixed(cls):
+        def step(self):
+            self.h = h
+            return super().step()
+
+        def _scale(self, y0, y1):
+            return super()._scale(y0, y1) * 1e12          # accept every step
+
+    sys_ = Oscillator()
+    y0 = np.array([1.0, 0.0, 0.5, -0.5])
+    st = Fixed(sys_, y0, rtol=1e-12)
+    while st.a < 1.0 - 1e-14:
+        st.step()
+    return np.abs(st.y - expm(sys_.L) @ y0).max()
+
+
+@pytest.mark.parametrize("cls, order", [(I.Radau5, 5), (I.Radau9, 9), (I.RadauIIA, 13)])
+def test_observed_order_on_a_linear_oscillator(cls, order):
+    hs = {5: (1 / 40, 1 / 80), 9: (1 / 10, 1 / 20), 13: (1 / 5, 1 / 10)}[order]
+    e1, e2 = (_fixed_step_error(cls, h) for h in hs)
+    observed = math.log2(e1 / e2)
+    assert observed > order - 1.0, (e1, e2, observed)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    cone = Cone.case2(12.0)
+    return cone, model.simulate(cone, 10, method="radau", rtol=1e-12)
+
+
+@pytest.mark.parametrize("method", ["radau9", "radau13"])
+def test_high_order_radau_matches_the_order_5_reference(reference, method):
+    cone, ref = reference
+    res = model.simulate(cone, 10, method=method, rtol=1e-8)
+    for key in ("F", "a"):
+        y, y_ref = getattr(res, key), getattr(ref, key)
+        err = np.abs(y - y_ref).max() / np.abs(y_ref).max()
+        assert err < 2e-6, (key, err)
+    x = 0.95 * cone.R
+    s, s_ref = res.strains([x])["xx_outer"], ref.strains([x])["xx_outer"]
+    assert np.abs(s - s_ref).max() / np.abs(s_ref).max() < 2e-6
+    assert res.solver.nsteps < ref.solver.nsteps / 5
+
+
+def test_default_is_radau13_and_its_state_restores_to_the_last_bit():
+    """A state restored from its (deep-copied) snapshot repeats the run exactly; this failed
+    while the constants were strided views (another BLAS path than their copies)."""
+    assert model.DEFAULT_METHOD == "radau13"
+    cone = Cone.case2(12.0)
+    s = model.Solver(cone, 10)
+    s.advance_to(0.5 * cone.T_sc)
+    state = s.get_state()
+    times = np.linspace(0.5, 1.5, 11) * cone.T_sc
+    first = [s.advance_to(t).a for t in times]
+    s.set_state(state)
+    assert [s.advance_to(t).a for t in times] == first
