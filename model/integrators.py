@@ -330,19 +330,28 @@ class Radau5:
             self.jac_fresh = True
         last_error = None
         self._n_iter = 0
+        rejected_before = self.nrejected
+        cold_start = False
         while True:
             if h < 1e-14:
                 raise last_error or ArithmeticError(f"Radau step size underflow at a = {a:.6g}")
             if self.LU is None or self.h_lu != h:
                 self._factor(h)
-            Z0 = np.zeros((self.stages, self.n)) if self.Z_prev is None else \
-                self._extrapolate(h)
+            extrapolate = self.Z_prev is not None and not cold_start
+            Z0 = self._extrapolate(h) if extrapolate else np.zeros((self.stages, self.n))
             scale = self._scale(y, y)
+            self._n_iter = 0
             try:
                 ok, Z, rate = self._newton(h, Z0, scale)
             except ArithmeticError as exc:
                 ok, Z, rate = False, None, None
                 last_error = exc
+            if not ok and extrapolate and self._n_iter == 0:
+                # The previous step's collocation polynomial, extrapolated, put a stage where
+                # the model is undefined (a' <= 0): start again from y0, same h and J. High
+                # orders need this after loose steps, whose polynomials extrapolate badly.
+                cold_start = True
+                continue
             if not ok:
                 if not self.jac_fresh:
                     self.J = self.sys.jacobian(a, y)
@@ -375,6 +384,10 @@ class Radau5:
                 continue
             break
         factor = 10.0 if err_norm == 0 else min(10.0, safety * err_norm ** self.exponent)
+        if self.nrejected > rejected_before:
+            # A step just rejected is not followed by a larger one (as in scipy's Radau):
+            # otherwise a step the Newton iteration cannot converge on is retried at once.
+            factor = min(1.0, factor)
         a1 = a + h
         if abs(a1 - 1.0) < 1e-12:
             a1 = 1.0

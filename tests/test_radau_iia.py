@@ -137,3 +137,14 @@ def test_default_is_radau13_and_its_state_restores_to_the_last_bit():
     first = [s.advance_to(t).a for t in times]
     s.set_state(state)
     assert [s.advance_to(t).a for t in times] == first
+
+
+@pytest.mark.parametrize("rtol", [1e-2, 1e-3])
+def test_loose_tolerance_does_not_thrash(rtol):
+    """At loose tolerances the extrapolated Newton start of a long order-13 step can put a
+    stage past a' = 0; the step then restarts from y0 instead of being halved again and again
+    (before that fix: 114-131 steps and 211-261 rejections here)."""
+    cone = Cone.case2(12.0)
+    s = model.Solver(cone, 20, rtol=rtol)
+    s.advance_to(3 * cone.T_sc)
+    assert s.nsteps < 50 and s.stepper.nrejected < 40, (s.nsteps, s.stepper.nrejected)
