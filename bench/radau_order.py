@@ -1,18 +1,18 @@
-"""Why an implicit method cannot be 30x faster than RK4 at N = 20: the observed order.
+"""Where the time goes at N = 20: the observed order of Radau IIA(5) and what order 13 buys.
 
 Case 2 at V = 12 m/s, N = 20, to 3 T_sc, errors of the gauge-strain and force histories (the
-work-precision measures of bench/work_precision.py) against radau at rtol = 1e-12, for
-(a) radau with its error control switched off at a constant step da (every step accepted),
-(b) paper-rk4 at the same da, and (c) the adaptive radau over a ladder of rtol, with the
-number of steps and of right-hand-side evaluations.
+work-precision measures of bench/work_precision.py) against the order-5 radau at
+rtol = 1e-12, for (a) radau (order 5) and radau13 (order 13, the default) with their error
+control switched off at a constant step da (every step accepted), (b) paper-rk4 at the same
+da, and (c) the adaptive radau and radau13 over a ladder of rtol, with the numbers of steps
+and of right-hand-side evaluations.
 
-What it shows (docs/performance.md, "Why the speed targets are not met"): the strain error is
-split into the impact stage (read from the steps' dense output: Radau's collocation polynomial,
-local order 4) and the penetration stage (exact from the state at a = 1: the method's own
-global order 5); both are of the same size at error 1e-6, so neither a better interpolant nor
-a better end point alone buys much. And RK4 is stable up to da ~ 3e-3 at N = 20 while it needs
-da ~ 1e-3 for 1e-6: the problem is not stiff at that accuracy, so an implicit method has no
-large step to gain over an explicit one at N = 20, only a higher order.
+What it shows: the strain error is split into the impact stage (read from the steps' dense
+output, the collocation polynomial) and the penetration stage (exact from the state at
+a = 1); at error 1e-6 both are of the same size. RK4 is stable up to da ~ 3e-3 at N = 20 and
+needs da ~ 1e-3 for 1e-6: the problem is not stiff at that accuracy, so an implicit method
+gains nothing from its stability there, only from its order: the order-5 radau needs about
+as many right-hand sides as RK4, radau13 a fraction of them.
 
 Run:  python bench/radau_order.py [--out docs/radau_order.md]
 """
@@ -35,25 +35,28 @@ import model  # noqa: E402
 from model import integrators  # noqa: E402
 
 
-class FixedStepRadau(integrators.Radau5):
-    """Radau5 at a constant step: the error estimate is made to accept every step (the
+def fixed_step(cls):
+    """`cls` at a constant step `da`: the error estimate is made to accept every step (the
     Newton iteration still converges to the usual tolerance)."""
 
-    da = 1e-2
+    class FixedStep(cls):
+        da = 1e-2
 
-    def step(self):
-        self.h = self.da
-        return super().step()
+        def step(self):
+            self.h = self.da
+            return super().step()
 
-    def _scale(self, y0, y1):
-        return super()._scale(y0, y1) * 1e12
+        def _scale(self, y0, y1):
+            return super()._scale(y0, y1) * 1e12
+    return FixedStep
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, help="also write the table as markdown to this file")
     args = ap.parse_args(argv)
-    integrators.METHODS["radau-fixed"] = FixedStepRadau
+    fixed = {"radau": fixed_step(integrators.Radau5), "radau13": fixed_step(integrators.RadauIIA)}
+    integrators.METHODS.update({f"{m}-fixed": cls for m, cls in fixed.items()})
     cone = model.Cone.case2(12.0)
     N = 20
     model.get_tables(N, cone.nu)
@@ -77,12 +80,14 @@ def main(argv=None) -> int:
                      r.get("nfev", 0), cpu))
 
     for da in (1e-2, 5e-3, 2.5e-3, 1.25e-3):
-        FixedStepRadau.da = da
-        # rtol only sets the Newton tolerance here
-        run(f"radau fixed da={da:g}", "radau-fixed", {"rtol": 1e-10})
+        for m, cls in fixed.items():
+            cls.da = da
+            # rtol only sets the Newton tolerance here
+            run(f"{m} fixed da={da:g}", f"{m}-fixed", {"rtol": 1e-10})
         run(f"paper-rk4 da={da:g}", "paper-rk4", {"da": da})
-    for rtol in (1e-6, 1e-7, 1e-8, 1e-9):
-        run(f"radau rtol={rtol:g}", "radau", {"rtol": rtol})
+    for m in ("radau", "radau13"):
+        for rtol in (1e-6, 1e-7, 1e-8, 1e-9):
+            run(f"{m} rtol={rtol:g}", m, {"rtol": rtol})
 
     print(f"case 2, V = 12 m/s, N = {N}; errors against radau rtol=1e-12")
     print(f"{'run':28s} {'status':8s} {'strain':>9s} {'(impact':>9s} {'penetr.)':>9s} "
@@ -94,19 +99,23 @@ def main(argv=None) -> int:
               f"{nfev:6d} {cpu:8.3f}")
         md.append(f"| {label} | {status} | {es:.2e} | {ei:.2e} | {ep:.2e} | {ef:.2e} | "
                   f"{steps} | {nfev} | {cpu:.3f} |")
-    fixed = [r for r in rows if r[0].startswith("radau fixed") and r[1] == "ok"]
     orders = []
-    for (l0, _, e0, *_), (l1, _, e1, *_) in zip(fixed, fixed[1:], strict=False):
-        orders.append(f"observed order of radau on the strain, {l0.split()[-1]} -> "
-                      f"{l1.split()[-1]}: {math.log2(e0 / e1):.2f}")
-        print(orders[-1])
+    for m in fixed:
+        runs = [r for r in rows if r[0].startswith(f"{m} fixed") and r[1] == "ok"]
+        for (l0, _, e0, *_), (l1, _, e1, *_) in zip(runs, runs[1:], strict=False):
+            orders.append(f"observed order of {m} on the strain, {l0.split()[-1]} -> "
+                          f"{l1.split()[-1]}: {math.log2(e0 / e1):.2f}")
+            print(orders[-1])
     if args.out:
-        head = (f"# Radau's observed order, case 2, V = 12 m/s, N = {N}\n\n"
+        head = (f"# Radau IIA of order 5 and 13: observed order, case 2, V = 12 m/s, N = {N}\n\n"
                 f"Generated by `python bench/radau_order.py --out {args.out}` on "
                 f"{time.strftime('%Y-%m-%d %H:%M')} (Python {platform.python_version()}); do "
                 "not edit by hand. Errors relative, against radau at rtol = 1e-12; CPU = "
-                "time.process_time of the whole run with 601 output times. 'radau fixed' is "
-                "Radau IIA(5) with its error control switched off at a constant step da.\n\n")
+                "time.process_time of the whole run with 601 output times. '... fixed' is "
+                "the method with its error control switched off at a constant step da "
+                "(radau: order 5, radau13: order 13, the default). Errors below ~1e-10 "
+                "approach the reference's own error, so the last orders of radau13 are "
+                "understated.\n\n")
         args.out.write_text(head + "\n".join(md) + "\n\n" +
                             "\n".join(f"- {o}" for o in orders) + "\n")
     return 0

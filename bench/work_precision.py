@@ -1048,8 +1048,8 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         "default before radau13 (`radau9` is order 9). `_deflection`: on the maximum "
         "deflection alone. The *rhs* column of the run tables counts right-hand-side "
         "evaluations (Radau's three stages count three): a machine-independent measure of "
-        "the work. Why the N = 20 targets are out of reach of Radau IIA(5) (observed order, "
-        "error split between the stages, stiffness at that accuracy): "
+        "the work. Where the time goes at N = 20 (observed orders of Radau IIA 5 and 13, the "
+        "error split between the stages, why stability buys nothing there): "
         "[radau_order.md](radau_order.md), made by `python bench/radau_order.py --out "
         "docs/radau_order.md`.\n")
 

@@ -2,8 +2,9 @@
 
 Candidates, cheapest first: the rigid cone (closed form, b = 0), the quasi-static shell (the
 rigid cone's load on the static shell, one linear solve per output time), Scolan's plate
-(delta = 0) and the full shell, the last two integrated by the default Radau IIA(5) with N
-modes and a relative tolerance `solver_rtol`. `plan` predicts the error of every candidate
+(delta = 0) and the full shell, the last two integrated by the order-5 Radau IIA ("radau", on
+which the error and cost tables below are calibrated; the library's default is radau13) with
+N modes and a relative tolerance `solver_rtol`. `plan` predicts the error of every candidate
 (model, N, solver_rtol) from cheap estimates, never from a run, and returns the cheapest one
 whose predicted error is within the tolerance, with the reason.
 
