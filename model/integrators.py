@@ -258,6 +258,11 @@ class Radau5:
     dense_matrix = _P             # collocation polynomial from the stage values
     exponent = -0.25              # the estimate is O(h^(stages + 1))
     _powers = np.arange(1, 4)[:, None]
+    # RadauIIA's two step-control rules (see step); off here, because model.fidelity's error
+    # and cost tables are calibrated on this method's steps: with them on, two of the 79
+    # fidelity-proof scenes (solver rtol 3e-3) left their tolerance.
+    hold_after_rejection = False
+    cold_restart = False
 
     def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
                  first_step: float = 1e-3, **_):
@@ -346,7 +351,7 @@ class Radau5:
             except ArithmeticError as exc:
                 ok, Z, rate = False, None, None
                 last_error = exc
-            if not ok and extrapolate and self._n_iter == 0:
+            if not ok and extrapolate and self._n_iter == 0 and self.cold_restart:
                 # The previous step's collocation polynomial, extrapolated, put a stage where
                 # the model is undefined (a' <= 0): start again from y0, same h and J. High
                 # orders need this after loose steps, whose polynomials extrapolate badly.
@@ -384,7 +389,7 @@ class Radau5:
                 continue
             break
         factor = 10.0 if err_norm == 0 else min(10.0, safety * err_norm ** self.exponent)
-        if self.nrejected > rejected_before:
+        if self.hold_after_rejection and self.nrejected > rejected_before:
             # A step just rejected is not followed by a larger one (as in scipy's Radau):
             # otherwise a step the Newton iteration cannot converge on is retried at once.
             factor = min(1.0, factor)
@@ -477,6 +482,8 @@ class RadauIIA(Radau5):
     strain, order 13 takes ~55 steps where order 5 takes ~330 (docs/performance.md)."""
 
     stages = 7
+    hold_after_rejection = True
+    cold_restart = True
 
     def __init__(self, system, y0, **options):
         super().__init__(system, y0, **options)
