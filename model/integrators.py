@@ -485,13 +485,19 @@ class RadauIIA(Radau5):
     hold_after_rejection = True
     cold_restart = True
 
-    def __init__(self, system, y0, **options):
-        super().__init__(system, y0, **options)
-        k = _radau_constants(self.stages)
-        self.nodes, self.error_weights = k["nodes"], k["error_weights"]
-        self.dense_matrix, self._powers = k["dense_matrix"], np.arange(1, self.stages + 1)[:, None]
-        self.exponent = -1.0 / (self.stages + 1)
-        self._k = k
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        cls._set_constants()
+
+    @classmethod
+    def _set_constants(cls):
+        """The method's constants as class attributes: computed once per order, shared by
+        every instance and never part of a saved solver state."""
+        k = cls._k = radau_iia_coefficients(cls.stages)
+        cls.nodes, cls.error_weights, cls.dense_matrix = (
+            k["nodes"], k["error_weights"], k["dense_matrix"])
+        cls._powers = np.arange(1, cls.stages + 1)[:, None]
+        cls.exponent = -1.0 / (cls.stages + 1)
 
     def _factor(self, h):
         k, eye = self._k, np.eye(self.n)
@@ -536,17 +542,11 @@ class RadauIIA(Radau5):
         return False, Z, rate
 
 
+RadauIIA._set_constants()
+
+
 class Radau9(RadauIIA):
     stages = 5
-
-
-_RADAU_CONSTANTS = {}
-
-
-def _radau_constants(stages: int) -> dict:
-    if stages not in _RADAU_CONSTANTS:
-        _RADAU_CONSTANTS[stages] = radau_iia_coefficients(stages)
-    return _RADAU_CONSTANTS[stages]
 
 
 class ScipyStepper:
