@@ -157,7 +157,7 @@ class Result:
     def w(self, x) -> np.ndarray:
         """Normal deflection w(x, t) [m] (positive up), shape (T, X)."""
         x = _check_positions("x", x, self.cone.R, include_zero=True)
-        return self.b @ self.tables.modes.psi(np.minimum(x / self.cone.R, 1.0))
+        return self.b @ self.tables.psi(np.minimum(x / self.cone.R, 1.0))
 
     def w_max(self, n_points: int = W_MAX_POINTS) -> np.ndarray:
         """Largest |w| over the shell at each time [m], shape (T,)."""

@@ -21,7 +21,6 @@ from .integrators import (DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_opt
                           make_stepper)
 from .penetration import Penetration
 from .reference import quasi_static_b
-from .shell import ModeIntegrals
 from .tables import N_MAX, get_tables
 
 __all__ = ["Solver", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS", "W_MAX_POINTS"]
@@ -447,13 +446,13 @@ class Solver:
     def strain_operators(self, x_rel) -> dict:
         """Maps from b [m] to the strains (2.19)-(2.20) at x/R = x_rel in (0, 1], each an
         (N, X) array: strain = b @ op (tension positive, NOTES erratum 3)."""
-        ops = ModeIntegrals(self.tables.modes, self.cone.nu, x_rel).strain_operators(self.delta)
+        ops = self.tables.mode_integrals(x_rel).strain_operators(self.delta)
         scale = self.cone.strain_scale / self.cone.w_scale
         return {k: v * scale for k, v in ops.items()}
 
     def deflection_operator(self, x_rel) -> np.ndarray:
         """psi_n(x/R), (N, X): w = b @ op with b in metres."""
-        return self.tables.modes.psi(np.asarray(x_rel, dtype=float))
+        return self.tables.psi(np.asarray(x_rel, dtype=float))
 
     # --------------------------------------------------------------- state
     def get_state(self) -> dict:

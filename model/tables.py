@@ -9,7 +9,7 @@ for the process and on disk (see cache.py).
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -17,7 +17,7 @@ from .cache import load_or_build
 from .cone import check_positive_int, check_real
 from .hydro import HydroTables
 from .modes import PlateModes
-from .shell import stiffness_T
+from .shell import ModeIntegrals, stiffness_T
 
 __all__ = ["Tables", "get_tables", "clear_memory_cache", "N_MAX"]
 
@@ -31,6 +31,42 @@ class Tables:
     modes: PlateModes
     hydro: HydroTables
     T: np.ndarray
+    _points: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    POINT_SETS = 32        # point sets remembered per Tables (gauges, plot grids)
+
+    def _at_points(self, kind: str, x, build):
+        """`build(x)` for a set of points x/R, remembered: every run of a sweep evaluates
+        the same gauges and the same w_max grid, and the Bessel functions of psi and the
+        integrals of (2.17)-(2.18) cost more than a loose-tolerance integration."""
+        x = np.ascontiguousarray(x, dtype=float)
+        key = (kind, x.shape, x.tobytes())
+        hit = self._points.get(key)
+        if hit is None:
+            hit = build(x)
+            if len(self._points) >= self.POINT_SETS:
+                self._points.pop(next(iter(self._points)))
+            self._points[key] = hit
+        return hit
+
+    def psi(self, x) -> np.ndarray:
+        """psi_n(x/R), shape (N, *x.shape), read-only and shared (see _at_points)."""
+        def build(x):
+            out = self.modes.psi(x)
+            out.setflags(write=False)
+            return out
+        return self._at_points("psi", x, build)
+
+    def mode_integrals(self, x) -> ModeIntegrals:
+        """ModeIntegrals at the points x/R in (0, 1] (shell.py), shared (see _at_points);
+        its arrays are read-only."""
+        def build(x):
+            mi = ModeIntegrals(self.modes, self.nu, x)
+            for v in vars(mi).values():
+                if isinstance(v, np.ndarray):
+                    v.setflags(write=False)
+            return mi
+        return self._at_points("integrals", x, build)
 
     @property
     def lam4(self) -> np.ndarray:

@@ -550,6 +550,30 @@ def test_get_tables_returns_the_same_object():
     assert get_tables(20, 0.3).hydro is get_tables(20, 0.25).hydro   # hydro depends on N only
 
 
+def test_point_sets_shared_read_only_and_bounded():
+    """Tables.psi / mode_integrals remember point sets (gauges, the w_max grid) per Tables:
+    the values are those of a fresh evaluation, a caller cannot write into the shared
+    arrays, other points are not confused with them, and at most POINT_SETS are kept."""
+    tables = get_tables(12, 0.3)
+    x = np.linspace(0.05, 1.0, 7)
+    psi = tables.psi(x)
+    assert tables.psi(x.copy()) is psi
+    np.testing.assert_array_equal(psi, tables.modes.psi(x))
+    with pytest.raises(ValueError):
+        psi[0, 0] = 1.0
+    np.testing.assert_array_equal(tables.psi(x[:3]), tables.modes.psi(x[:3]))
+    mi = tables.mode_integrals([0.95])
+    assert tables.mode_integrals(np.array([0.95])) is mi
+    fresh = ModeIntegrals(tables.modes, 0.3, [0.95]).strain_operators(0.1)
+    for key, op in mi.strain_operators(0.1).items():
+        np.testing.assert_array_equal(op, fresh[key])
+    with pytest.raises(ValueError):
+        tables.mode_integrals([1.5])
+    for k in range(tables.POINT_SETS + 5):
+        tables.psi(np.array([0.01 * (k + 1)]))
+    assert len(tables._points) <= tables.POINT_SETS
+
+
 def _reference_arrays(n_modes=12, nu=0.3):
     """lam, S(1), T built directly, bypassing every cache."""
     modes = PlateModes(n_modes)
