@@ -14,6 +14,15 @@ needs da ~ 1e-3 for 1e-6: the problem is not stiff at that accuracy, so an impli
 gains nothing from its stability there, only from its order: the order-5 radau needs about
 as many right-hand sides as RK4, radau13 a fraction of them.
 
+It also gives what bounds the default at N = 20 (why it is ~2.5x, not 5x, faster than
+LSODA at error 1e-6): (d) the per-step error |R(i theta) - e^(i theta)| of Radau IIA on a free
+oscillation of phase theta = omega h per step, and omega_n h of the modes on the steps of
+radau13 and of LSODA; (e) where the CPU of one radau13 run goes (cProfile over repeated
+runs). Both methods need about the same number of right-hand sides: LSODA's (explicit
+Adams) steps are held by the stability of mode N, radau13's by the resolution of the modes
+that carry the strain; radau13 evaluates its 7 stages in one batched call but pays a fixed
+cost per step (stage tables, factorisations, Jacobian) as large as its Newton iterations.
+
 Run:  python bench/radau_order.py [--out docs/radau_order.md]
 """
 
@@ -29,6 +38,10 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import cProfile  # noqa: E402
+import pstats  # noqa: E402
+
+import numpy as np  # noqa: E402
 import work_precision as wp  # noqa: E402
 
 import model  # noqa: E402
@@ -49,6 +62,94 @@ def fixed_step(cls):
         def _scale(self, y0, y1):
             return super()._scale(y0, y1) * 1e12
     return FixedStep
+
+
+def oscillation_error(stages: int, theta: float) -> float:
+    """|R(i theta) - exp(i theta)| for Radau IIA with `stages` stages: the error of one step
+    on y' = i omega y with omega h = theta (R(z) = 1 + z b^T (I - z A)^-1 1)."""
+    A = integrators.radau_iia_coefficients(stages)["A"]
+    z = 1j * theta
+    R = 1 + z * A[-1] @ np.linalg.solve(np.eye(stages) - z * A, np.ones(stages))
+    return float(abs(R - np.exp(z)))
+
+
+def resolution(cone, N, ref_rtol=1e-8):
+    """(d): the oscillation-error table and omega_n h on the steps of radau13 and LSODA."""
+    thetas = (2, 3, 4, 5, 6, 8, 10, 15)
+    md = ["| stages (order) | " + " | ".join(f"theta = {t}" for t in thetas) + " |",
+          "|---" * (len(thetas) + 1) + "|"]
+    for s_ in (3, 5, 7):
+        md.append(f"| {s_} ({2 * s_ - 1}) | " + " | ".join(
+            f"{oscillation_error(s_, t):.1e}" for t in thetas) + " |")
+    solver = model.Solver(cone, N, method="radau13", rtol=ref_rtol)
+    sizes = []
+    while solver.penetration is None:
+        solver._take_step()
+        sizes.append(solver.step.a1 - solver.step.a0)
+    h = float(np.median(sizes))
+    J = solver.system.jacobian(0.5, solver.stepper.y * 0.0)
+    omega = np.sort(np.abs(np.linalg.eigvals(J).imag))[::2]          # one per +- pair
+    lines = [f"radau13 at rtol = {ref_rtol:g} takes {len(sizes)} steps in a, median "
+             f"h = {h:.3g}; omega_n h with omega_n the modal frequencies in a (|Im| of the "
+             f"Jacobian's eigenvalues at a = 0.5, b = q = 0), modes 1..{N}: "
+             + ", ".join(f"{x:.2g}" for x in omega * h)]
+    lsoda = wp.run_case(cone, N, "LSODA", {"rtol": 1e-7}, record_steps=True)
+    h_l = float(np.median([d for _, d in lsoda["steps"]]))
+    lines.append(f"LSODA at rtol = 1e-7 (about error 1e-6 on the strain): {lsoda['nsteps']} "
+                 f"steps, median h = {h_l:.3g}, omega_N h = {omega[-1] * h_l:.2g}: every mode "
+                 f"resolved, as the stability of its Adams formulas requires; "
+                 f"{lsoda['nfev']} right-hand sides against radau13's {solver.nfev}")
+    return md, lines
+
+
+def cost_split(cone, N, repeats=10):
+    """(e): CPU per radau13 run (rtol 1e-8) split by what the profiler sees."""
+    def run():
+        s = model.Solver(cone, N, method="radau13", rtol=1e-8)
+        while s.penetration is None:
+            s._take_step()
+        return s
+    run()
+    prof = cProfile.Profile()
+    prof.enable()
+    for _ in range(repeats):
+        s = run()
+    prof.disable()
+    stats = pstats.Stats(prof).stats
+    total = sum(v[2] for v in stats.values())     # tottime: every function once
+
+    def cum(name):
+        return sum(v[3] for k, v in stats.items() if k[2] == name) / repeats
+
+    parts = {
+        "stage tables (Q, Q', S, f and M^-1 at the 7 stages)": cum("_tables_at"),
+        "Newton iterations without the stage tables": cum("_newton") - cum("_tables_at"),
+        "LU factorisations (1 real, 3 complex, 2N x 2N)": cum("_factor"),
+        "Jacobian": cum("jacobian"),
+        "end-point slope (rhs at a1, y1, with its kinematics)": cum("rhs"),
+    }
+    parts["the rest (step control, dense output, solver's checks)"] = \
+        total / repeats - sum(parts.values())
+    steps = s.nsteps
+    per_run = total / repeats
+    md = ["| part | CPU per run [ms] | per step [us] |", "|---|---|---|"]
+    for label, t in parts.items():
+        md.append(f"| {label} | {1e3 * t:.1f} | {1e6 * t / steps:.0f} |")
+    md.append(f"| all (profiled) | {1e3 * per_run:.1f} | {1e6 * per_run / steps:.0f} |")
+    note = (f"{steps} steps, {s.nfev} right-hand sides ({s.nfev / steps:.0f} per step), "
+            f"mean Newton iterations per step {(s.nfev - steps) / steps / 7:.1f}; the profiler "
+            "adds its own overhead to every call")
+    plain = min(wp.run_case(cone, N, "radau13", {"rtol": 1e-8})["cpu"] for _ in range(5))
+    note += (f"; without the profiler the whole run (with the 601 outputs) takes "
+             f"{plain:.3f} s (least of 5)")
+    lsoda = min((wp.run_case(cone, N, "LSODA", {"rtol": 1e-7}) for _ in range(3)),
+                key=lambda r: r["cpu"])
+    lsoda_line = (f"LSODA at rtol = 1e-7 (about error 1e-6 on the strain): {lsoda['nsteps']} "
+                  f"steps, {lsoda['nfev']} right-hand sides, CPU {lsoda['cpu']:.3f} s with the "
+                  f"outputs (least of 3): {1e6 * lsoda['cpu'] / lsoda['nfev']:.0f} us per "
+                  "right-hand side, nearly all of it per-step overhead of the scipy wrapper "
+                  "and the Python right-hand side")
+    return md, [note, lsoda_line]
 
 
 def main(argv=None) -> int:
@@ -106,6 +207,10 @@ def main(argv=None) -> int:
             orders.append(f"observed order of {m} on the strain, {l0.split()[-1]} -> "
                           f"{l1.split()[-1]}: {math.log2(e0 / e1):.2f}")
             print(orders[-1])
+    res_md, res_lines = resolution(cone, N)
+    cost_md, cost_lines = cost_split(cone, N)
+    for line in res_md + res_lines + cost_md + cost_lines:
+        print(line)
     if args.out:
         head = (f"# Radau IIA of order 5 and 13: observed order, case 2, V = 12 m/s, N = {N}\n\n"
                 f"Generated by `python bench/radau_order.py --out {args.out}` on "
@@ -116,8 +221,30 @@ def main(argv=None) -> int:
                 "(radau: order 5, radau13: order 13, the default). Errors below ~1e-10 "
                 "approach the reference's own error, so the last orders of radau13 are "
                 "understated.\n\n")
+        tail = ("\n\n## What bounds the step: resolution of the modes\n\n"
+                "Error of one step of Radau IIA on a free oscillation y' = i omega y, "
+                "theta = omega h (exact: |R(i theta) - e^(i theta)|; beyond theta ~ 2 stages "
+                "the method damps the oscillation instead of following it):\n\n"
+                + "\n".join(res_md) + "\n\n" + "\n".join(f"- {x}" for x in res_lines)
+                + "\n\nThe gauge strain weighs the modes by their curvature: the gauge at "
+                "0.95 R sees almost only modes 8-20. radau13's steps follow the modes with "
+                "theta up to ~5 and damp the faster ones; the error left is the free "
+                "vibration of the damped modes. For 1e-6 on the strain that takes ~50 steps, "
+                "whatever the error norm: weighting the norm by lambda_n^2, and tighter or "
+                "looser Newton tolerances, were measured to move along the same steps-error "
+                "curve (2026-12-15).\n\n"
+                "## Where the CPU of a radau13 run goes\n\n" + "\n".join(cost_md)
+                + "\n\n" + "\n".join(f"- {x}" for x in cost_lines)
+                + "\n\nA step's fixed cost (stage tables, factorisations, Jacobian, "
+                "end-point slope) is about that of its Newton iterations; each is dominated "
+                "by the per-call overhead of numpy and LAPACK on 20 x 20 and 40 x 40 "
+                "matrices, not by arithmetic. With about as many right-hand sides as LSODA, "
+                "radau13 wins by evaluating them 7 at a time and loses part of it again to "
+                "that overhead: the ~2.5x at error 1e-6 in docs/performance.md, and why the "
+                "5x target is not reached at N = 20. At N = 60 the stability bound of the "
+                "explicit methods shrinks as lambda_N^-2 and the gap grows.\n")
         args.out.write_text(head + "\n".join(md) + "\n\n" +
-                            "\n".join(f"- {o}" for o in orders) + "\n")
+                            "\n".join(f"- {o}" for o in orders) + tail)
     return 0
 
 

@@ -1047,9 +1047,11 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         "(paper-rk4, RK45, DOP853), each at error 1e-6. `_vs_radau5`: the order-5 radau, the "
         "default before radau13 (`radau9` is order 9). `_deflection`: on the maximum "
         "deflection alone. The *rhs* column of the run tables counts right-hand-side "
-        "evaluations (Radau's three stages count three): a machine-independent measure of "
-        "the work. Where the time goes at N = 20 (observed orders of Radau IIA 5 and 13, the "
-        "error split between the stages, why stability buys nothing there): "
+        "evaluations: a machine-independent measure of "
+        "the work (Radau's stages count one each). Where the time goes at N = 20 (observed "
+        "orders of Radau IIA 5 and 13, the error split between the stages, why stability "
+        "buys nothing there, what sets radau13's step, the CPU of a step split into its "
+        "parts, and why that bounds the lead over LSODA): "
         "[radau_order.md](radau_order.md), made by `python bench/radau_order.py --out "
         "docs/radau_order.md`.\n")
 

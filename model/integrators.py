@@ -462,7 +462,7 @@ def radau_iia_coefficients(stages: int) -> dict:
     b_hat = np.linalg.solve(c[None, :] ** k[:, None], rhs)
     error_weights = mu_real * np.linalg.solve(A.T, b_hat - A[-1])
     dense = np.linalg.inv(c[:, None] ** (k + 1)).T
-    out = dict(nodes=c, mu_complex=mu[pairs], error_weights=error_weights, dense_matrix=dense,
+    out = dict(nodes=c, A=A, mu_complex=mu[pairs], error_weights=error_weights, dense_matrix=dense,
                V_real=V[:, i_real].real, VI_real=VI[i_real].real, V_complex=V[:, pairs],
                VI_complex=VI[pairs])
     # Contiguous copies: a strided view (.real of a complex array) is multiplied by another

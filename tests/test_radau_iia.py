@@ -8,6 +8,7 @@ solution of the order-5 radau at a tight tolerance (another method)."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,6 +57,26 @@ def test_nodes_weights_and_embedded_method_satisfy_their_order_conditions(stages
     assert np.min(np.abs(mu - k["mu_real"])) < 1e-9
     for m in k["mu_complex"]:
         assert np.min(np.abs(mu - m)) < 1e-9 and m.imag < 0
+
+
+def test_stability_function_of_three_stages_is_the_23_pade_approximant():
+    """R(z) = 1 + z b^T (I - z A)^-1 1 from the coefficients (b = last row of A) against
+    the (2, 3) Pade approximant of e^z, Radau IIA(5)'s stability function in closed form
+    (Hairer & Wanner IV.5); bench/radau_order.py tabulates |R(i theta) - e^(i theta)| with
+    the same R, checked here against the closed form too."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "radau_order", Path(__file__).resolve().parents[1] / "bench" / "radau_order.py")
+    radau_order = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(radau_order)
+    A = I.radau_iia_coefficients(3)["A"]
+    for theta in (0.5, 2.0, 5.0, 12.0):
+        z = 1j * theta
+        R = 1 + z * A[-1] @ np.linalg.solve(np.eye(3) - z * A, np.ones(3))
+        pade = (1 + 2 * z / 5 + z**2 / 20) / (1 - 3 * z / 5 + 3 * z**2 / 20 - z**3 / 60)
+        assert abs(R - pade) < 1e-13
+        assert radau_order.oscillation_error(3, theta) == pytest.approx(
+            abs(pade - np.exp(z)), rel=1e-10, abs=1e-15)
 
 
 class Oscillator:
