@@ -210,8 +210,9 @@ def exit_stress(
     """
     jobs = jobs or max(2, os.cpu_count() or 2)
     fmu_path = Path(fmu_path).resolve()  # the children run in a scratch directory
-    python = os.path.realpath(sys.executable)
-    cmd = [python, "-c", _CHILD, str(fmu_path), json.dumps(start_values)]
+    # sys.executable as it is: its real path is the base interpreter, outside the virtual
+    # environment (no fmpy there on a clean machine).
+    cmd = [sys.executable, "-c", _CHILD, str(fmu_path), json.dumps(start_values)]
     with tempfile.TemporaryDirectory(prefix="conefmu_stress_") as tmp:
         env = _child_env(workaround, tmp)
 
@@ -251,7 +252,7 @@ def valgrind_exit_errors(
             "valgrind",
             "--error-exitcode=0",
             f"--log-file={log_file}",
-            os.path.realpath(sys.executable),
+            sys.executable,
             "-c",
             _CHILD,
             str(fmu_path),
