@@ -6,13 +6,15 @@ Draws `--scenes` random cones (steel and two aluminium alloys, R in {0.128, 0.5,
 beta 1-20 deg, h/R 0.003-0.05, V 0.5-30 m/s, kept if 0.05 < T_im/T_1^(w) < 20), runs on each
 (model.sweep, a local process pool) the reference (shell, N=20, radau rtol 1e-9), the rigid
 and quasi-static models, the plate, the shell at N = 4..16 (rtol 1e-8: truncation only) and at
-N = 20 over the rtol ladder (integration only), measures `model.fidelity.errors` for both
+N = 20 over the rtol ladders of radau and of radau13 (integration only), measures `model.fidelity.errors` for both
 metrics, computes the cheap predictors and prints, for every constant, the largest
 measured / predicted ratio and the constant with the 1.5 margin. Scenes whose reference
 breaks down (WagnerBreakdown) are counted and left out. `--data` caches the runs (pickle).
 
 The constants in model/fidelity.py were set from this script's output (seed 11, 90 scenes,
-82 without breakdown), rounded up.
+82 without breakdown), rounded up; INT_ERROR_RADAU13, STEPS_RADAU13 and the cost constants
+from its run of 2026-12-15 (the steps printed as median and max; the plan uses the 75th
+percentile, see fidelity.py).
 """
 
 from __future__ import annotations
@@ -39,9 +41,15 @@ MARGIN = 1.5
 KEYS = ("t", "F", "w_max", "strain", "stage", "t_star", "cpu", "n_steps", "status")
 TRUNC_NS = (4, 6, 8, 10, 12, 14, 16)
 RTOLS = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6)
-VARIANTS = [("rigid", 20, None), ("quasistatic", 20, None), ("plate", 20, 1e-8),
-            ("plate", 20, 1e-4)] + [("shell", n, 1e-8) for n in TRUNC_NS] + \
-    [("shell", 20, r) for r in RTOLS] + [("shell", 10, 1e-3), ("shell", 14, 1e-4)]
+RTOLS13 = fid.RTOL_LADDERS["radau13"]
+# (model, N, rtol, method): every integrated run names its method, so that the tables stay
+# those of the method the plan uses whatever the library's default is.
+VARIANTS = [("rigid", 20, None, None), ("quasistatic", 20, None, None),
+            ("plate", 20, 1e-8, "radau"), ("plate", 20, 1e-4, "radau")] + \
+    [("shell", n, 1e-8, "radau") for n in TRUNC_NS] + \
+    [("shell", 20, r, "radau") for r in RTOLS] + \
+    [("shell", 20, r, "radau13") for r in RTOLS13] + \
+    [("shell", 10, 1e-3, "radau"), ("shell", 14, 1e-4, "radau"), ("shell", 14, 1e-6, "radau13")]
 
 
 def random_scenes(n: int, seed: int) -> list:
@@ -66,17 +74,18 @@ def random_scenes(n: int, seed: int) -> list:
 
 def run_variants(cone) -> dict:
     """The reference and every variant of one scene (module-level: picklable)."""
-    ref = run_scene(Scene(cone, dict(n_modes=20, rtol=fid.REFERENCE_RTOL)))
+    ref = run_scene(Scene(cone, dict(n_modes=20, rtol=fid.REFERENCE_RTOL,
+                                     method=fid.REFERENCE_METHOD)))
     out = {"cone": cone, "ref": {k: ref.get(k) for k in KEYS}, "message": ref["message"]}
     if ref["status"] != "ok":
         return out
     runs = {}
-    for m, n, r in VARIANTS:
+    for m, n, r, method in VARIANTS:
         opts = dict(n_modes=n, model=m)
         if r:
-            opts["rtol"] = r
+            opts.update(rtol=r, method=method)
         res = run_scene(Scene(cone, opts))
-        runs[(m, n, r)] = {k: res.get(k) for k in KEYS}
+        runs[(m, n, r, method)] = {k: res.get(k) for k in KEYS}
     out["runs"] = runs
     return out
 
@@ -97,49 +106,57 @@ def fit(data: list) -> None:
             return
         ratios.setdefault(name, []).append((meas, pred))
 
-    int_err = {m: {o: {r: [] for r in RTOLS} for o in fid.OUTPUTS} for m in fid.METRICS}
+    ladders = {"radau": RTOLS, "radau13": RTOLS13}
+    int_err = {meth: {m: {o: {r: [] for r in lad} for o in fid.OUTPUTS} for m in fid.METRICS}
+               for meth, lad in ladders.items()}
     for d in ok:
         cone, ref = d["cone"], d["ref"]
         pred = fid.predictors(cone, 20, ladder=TRUNC_NS)
         for metric in fid.METRICS:
-            for r in RTOLS:
-                e = _err(d["runs"][("shell", 20, r)], ref, metric)
-                if e:
-                    for o in fid.OUTPUTS:
-                        int_err[metric][o][r].append(e[o])
+            for meth, lad in ladders.items():
+                for r in lad:
+                    e = _err(d["runs"][("shell", 20, r, meth)], ref, metric)
+                    if e:
+                        for o in fid.OUTPUTS:
+                            int_err[meth][metric][o][r].append(e[o])
             for n in TRUNC_NS:
-                e = _err(d["runs"][("shell", n, 1e-8)], ref, metric)
+                e = _err(d["runs"][("shell", n, 1e-8, "radau")], ref, metric)
                 if e:
                     for o in fid.OUTPUTS:
                         note(f"C_TRUNC[{metric}][{o}]", e[o], pred["trunc"][n][o])
-            e = _err(d["runs"][("plate", 20, 1e-8)], ref, metric)
+            e = _err(d["runs"][("plate", 20, 1e-8, "radau")], ref, metric)
             if e:
                 table = pred["plate_history"] if metric == "history" else pred["plate_peak"]
                 for o in fid.OUTPUTS:
                     note(f"C_PLATE[{metric}][{o}]", e[o], table[o])
-            e_r = _err(d["runs"][("rigid", 20, None)], ref, metric)
-            e_q = _err(d["runs"][("quasistatic", 20, None)], ref, metric)
+            e_r = _err(d["runs"][("rigid", 20, None, None)], ref, metric)
+            e_q = _err(d["runs"][("quasistatic", 20, None, None)], ref, metric)
             if metric == "history":
                 note("C_F2 (rigid force, history)", e_r["force"], max(pred["F2"], pred["kappa"]))
             else:
                 note("C_KAPPA (rigid force, peak)", e_r["force"], pred["kappa"])
                 for o in ("deflection", "strain"):
                     note(f"C_QS[{o}]", e_q[o], pred["qs_dyn"][o] + pred["kappa"])
-        for key in (("shell", 10, 1e-3), ("shell", 14, 1e-4)):
+        for key in (("shell", 10, 1e-3, "radau"), ("shell", 14, 1e-4, "radau"),
+                    ("shell", 14, 1e-6, "radau13")):
+            if key[3] == "radau13" and fid.INT_ERROR_RADAU13 is None:
+                continue                      # not calibrated yet: nothing to check
             for metric in fid.METRICS:
                 e = _err(d["runs"][key], ref, metric)
                 if e:
                     for o in fid.OUTPUTS:
                         p = fid._candidate_error("shell", key[1], key[2], (o,), metric,
-                                                 {**pred, "trunc": {**pred["trunc"]}})[o]
-                        note(f"combined shell N={key[1]} rtol={key[2]:g} [{metric}][{o}] "
-                             "(measured / planned, with the current constants)", e[o], p)
-    print("\nINT_ERROR (largest error at each rtol x margin):")
-    for metric in fid.METRICS:
-        print(f"  {metric}:")
-        for o in fid.OUTPUTS:
-            vals = [MARGIN * max(int_err[metric][o][r]) for r in RTOLS]
-            print(f"    {o:10s} " + ", ".join(f"{v:.2g}" for v in vals))
+                                                 {**pred, "trunc": {**pred["trunc"]}},
+                                                 method=key[3])[o]
+                        note(f"combined shell N={key[1]} {key[3]} rtol={key[2]:g} "
+                             f"[{metric}][{o}] (measured / planned, current constants)", e[o], p)
+    for meth, lad in ladders.items():
+        print(f"\nINT_ERROR[{meth!r}] (largest error at each rtol x margin, rtol {lad}):")
+        for metric in fid.METRICS:
+            print(f"  {metric}:")
+            for o in fid.OUTPUTS:
+                vals = [MARGIN * max(int_err[meth][metric][o][r]) for r in lad]
+                print(f"    {o:10s} " + ", ".join(f"{v:.2g}" for v in vals))
     print("\nratios measured / predictor (the constant is the max times the margin):")
     for name, pairs in ratios.items():
         a = np.array(pairs)
@@ -149,15 +166,44 @@ def fit(data: list) -> None:
             continue
         print(f"  {name:60s} n={q.size:4d} median {np.median(q):7.3g}  98% "
               f"{np.quantile(q, 0.98):7.3g}  max {q.max():7.3g}  -> {MARGIN * q.max():.3g}")
-    # cost model check
+    fit_cost(ok)
+
+
+def fit_cost(ok: list) -> None:
+    """Steps per rtol (median over the scenes at N = 20) for each method, the least-squares
+    CPU per step and per output time, and the cost model's measured / predicted ratios."""
+    print("\nsteps at N = 20 (median, 75th percentile, max over the scenes; radau's STEPS_* "
+          "formula for comparison):")
+    for meth, lad in (("radau", RTOLS), ("radau13", RTOLS13)):
+        p75 = []
+        for r in lad:
+            n = [d["runs"][("shell", 20, r, meth)]["n_steps"] for d in ok
+                 if d["runs"][("shell", 20, r, meth)]["status"] == "ok"]
+            p75.append(float(np.quantile(n, 0.75)))
+            formula = (fid.STEPS_MIN + fid.STEPS_K * r ** -fid.STEPS_Q) * (1 + 20 / fid.STEPS_N)
+            print(f"  {meth:8s} rtol {r:7.0e}: median {np.median(n):6.1f}  p75 {p75[-1]:6.1f}  "
+                  f"max {max(n):5d}  formula {formula:6.1f}")
+        print(f"  {meth} 75th percentiles: " + ", ".join(f"{m:.0f}" for m in p75))
+    for meth in ("radau", "radau13"):
+        rows = [(d["runs"][k]["n_steps"], d["runs"][k]["cpu"]) for d in ok
+                for k in d["runs"] if k[3] == meth and k[1] == 20 and k[0] == "shell"
+                and d["runs"][k]["status"] == "ok"]
+        steps, cpu = np.array(rows, dtype=float).T
+        A = np.column_stack([np.full_like(steps, fid.N_TIMES), steps])
+        (per_out, per_step), *_ = np.linalg.lstsq(A, cpu, rcond=None)
+        print(f"  {meth}: CPU ~ {per_out:.3g} s per output time + {per_step:.3g} s per step "
+              f"(N = 20, {len(rows)} runs)")
     print("\ncost model (measured / predicted CPU):")
-    for key in VARIANTS + [("shell", 20, fid.REFERENCE_RTOL)]:
+    for key in [v for v in VARIANTS if v[1] == 20 or v[0] == "shell"]:
+        if key[3] == "radau13" and fid.STEPS_RADAU13 is None:
+            continue
         q = []
         for d in ok:
-            run = d["ref"] if key == ("shell", 20, fid.REFERENCE_RTOL) else d["runs"][key]
+            run = d["runs"][key]
             if run["status"] == "ok":
-                q.append(run["cpu"] / fid.predicted_cost(key[0], key[1], key[2]))
-        print(f"  {str(key):28s} median {np.median(q):.2f}  min {min(q):.2f}  max {max(q):.2f}")
+                q.append(run["cpu"] / fid.predicted_cost(key[0], key[1], key[2],
+                                                         method=key[3] or "radau"))
+        print(f"  {str(key):36s} median {np.median(q):.2f}  min {min(q):.2f}  max {max(q):.2f}")
 
 
 def main(argv=None) -> int:

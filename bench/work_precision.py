@@ -335,14 +335,15 @@ def job_daf(spec: dict) -> dict:
 PROOF_CONFIGS = (("all outputs, history, tol 0.05", fid.OUTPUTS, 0.05, "history"),
                  ("all outputs, peak, tol 0.05", fid.OUTPUTS, 0.05, "peak"),
                  ("deflection+strain, peak, tol 0.1", ("deflection", "strain"), 0.1, "peak"),
-                 ("force, peak, tol 0.05", ("force",), 0.05, "peak"))
+                 ("force, peak, tol 0.05", ("force",), 0.05, "peak"),
+                 ("all outputs, history, tol 1e-4", fid.OUTPUTS, 1e-4, "history"))
 
 
 def job_proof(spec: dict) -> dict:
     """One scene of the fidelity proof: the reference (shell, N=20, rtol 1e-9), the default
     run (shell, N=20, rtol 1e-8) for the CPU comparison, and each plan and its run."""
     cone = spec["cone"]
-    ref = run_case(cone, 20, "radau", {"rtol": fid.REFERENCE_RTOL})
+    ref = run_case(cone, 20, fid.REFERENCE_METHOD, {"rtol": fid.REFERENCE_RTOL})
     out = {"cone": cone, "ratio": model.time_ratio(cone), "ref_status": ref["status"],
            "ref_cpu": ref["cpu"], "ref_message": ref["message"]}
     if ref["status"] != "ok":
@@ -358,7 +359,8 @@ def job_proof(spec: dict) -> dict:
         r = run_case(cone, opts.pop("n_modes"), opts.pop("method", "radau"),
                      {"rtol": opts["rtol"]} if "rtol" in opts else {},
                      model_name=opts.pop("model"))
-        row = {"config": name, "model": p.model, "n_modes": p.n_modes, "rtol": p.solver_rtol,
+        row = {"config": name, "model": p.model, "method": p.method, "n_modes": p.n_modes,
+               "rtol": p.solver_rtol,
                "predicted": p.predicted_error, "tol": tol, "plan_cpu": plan_cpu,
                "run_cpu": r["cpu"], "status": r["status"], "predicted_cost": p.predicted_cost}
         if r["status"] == "ok":
@@ -959,7 +961,9 @@ def main(argv=None) -> int:
         ref_cpu = sum(s["ref_cpu"] for s in proof_ok)
         models_used = {}
         for p in rows:
-            models_used[p["model"]] = models_used.get(p["model"], 0) + 1
+            label = p["model"] if p.get("method", "closed-form") == "closed-form" else \
+                f"{p['model']} ({p['method']})"
+            models_used[label] = models_used.get(label, 0) + 1
         proof_stats[name] = {
             "n": len(rows), "within": within,
             "fraction": within / len(rows) if rows else None,
@@ -971,6 +975,7 @@ def main(argv=None) -> int:
     summary["plan_within_tol_fraction"] = proof_stats[PROOF_CONFIGS[0][0]]["fraction"]
     extra["plan_within_tol_fraction_peak"] = proof_stats[PROOF_CONFIGS[1][0]]["fraction"]
     extra["plan_cpu_speedup_vs_default"] = proof_stats[PROOF_CONFIGS[0][0]]["speedup_vs_default"]
+    extra["plan_within_tol_fraction_1e-4"] = proof_stats[PROOF_CONFIGS[4][0]]["fraction"]
     extra["plan_scenes"] = len(proof_ok)
     for s in proof:
         if s["ref_status"] != "ok":
@@ -1147,8 +1152,8 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         f"reference (the others break down and are listed under omissions). Each plan is run "
         "and its measured error compared with the full shell (N = 20, radau rtol 1e-9). CPU "
         f"saved: the plan plus its run against the default run (shell, N = 20, {DEFAULT} rtol "
-        "1e-8) of the same scenes. The plan itself runs the order-5 radau, whose error it is "
-        "calibrated on (model/fidelity.py).\n")
+        "1e-8) of the same scenes. The plan integrates with the order-5 radau or with "
+        "radau13, each on its own calibrated error and cost tables (model/fidelity.py).\n")
     add("| plan | scenes | within tolerance | fraction | worst measured/tol | models chosen | "
         "CPU plan+run [s] | CPU default [s] | saved |")
     add("|---|---|---|---|---|---|---|---|---|")
@@ -1165,7 +1170,7 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         add("\nScenes outside the tolerance:\n")
         for s, p in bad:
             add(f"- {p['config']}: {_scene(s['cone'])} (T_im/T1w = {s['ratio']:.3g}): "
-                f"{p['model']} N={p['n_modes']} rtol={p['rtol']}, predicted "
+                f"{p['model']} N={p['n_modes']} {p.get('method', '')} rtol={p['rtol']}, predicted "
                 f"{p['predicted']:.3g}, measured {p['measured']:.3g}")
 
     add("\n## Omissions\n")

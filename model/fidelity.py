@@ -2,11 +2,13 @@
 
 Candidates, cheapest first: the rigid cone (closed form, b = 0), the quasi-static shell (the
 rigid cone's load on the static shell, one linear solve per output time), Scolan's plate
-(delta = 0) and the full shell, the last two integrated by the order-5 Radau IIA ("radau", on
-which the error and cost tables below are calibrated; the library's default is radau13) with
-N modes and a relative tolerance `solver_rtol`. `plan` predicts the error of every candidate
-(model, N, solver_rtol) from cheap estimates, never from a run, and returns the cheapest one
-whose predicted error is within the tolerance, with the reason.
+(delta = 0) and the full shell, the last two integrated with N modes by the order-5 Radau IIA
+("radau") or by radau13 (order 13, the library's default) at a relative tolerance
+`solver_rtol`; each integrator has its own calibrated error and cost tables below. radau is
+the cheaper at loose tolerances, radau13 at tight ones (radau13 at rtol 1e-6 is ~10x more
+accurate than radau at 1e-6 for about the same CPU). `plan` predicts the error of every
+candidate (model, N, method, solver_rtol) from cheap estimates, never from a run, and
+returns the cheapest one whose predicted error is within the tolerance, with the reason.
 
 Error definition (what "within tolerance" means)
 ------------------------------------------------
@@ -50,7 +52,8 @@ generalised eigenproblem and O(N x 360) arithmetic per N (a few ms). From it:
   0 after t_im), so their history errors are O(1);
 * plate against shell: the DLD histories with delta = 0 against delta (history) and the
   static peaks (peak);
-* time integration: a calibrated table of the largest error seen at each solver_rtol.
+* time integration: a calibrated table of the largest error seen at each solver_rtol, one
+  per integrator (INT_ERROR for radau, INT_ERROR_RADAU13).
 
 Predicted error of output o, metric m (constants below, calibrated on 82 random scenes of
 bench/calibrate_fidelity.py, N_max = 20, T_im/T_1^(w) from 0.09 to 17, steel and aluminium,
@@ -66,8 +69,13 @@ largest measured/estimated ratio over those scenes times a margin of 1.5):
 
 Predicted cost (CPU seconds on the calibration machine, for 601 output times):
 closed forms COST_OUT_CLOSED per output time; integrated models
-COST_OUT per output time + n_steps (COST_STEP + COST_STEP_N2 N^2) with
-n_steps = (STEPS_MIN + STEPS_K rtol^-STEPS_Q) (1 + N / STEPS_N) (fitted to the same runs).
+COST_OUT per output time + n_steps (COST_STEP + COST_STEP_N2 N^2) with, for radau,
+n_steps = (STEPS_MIN + STEPS_K rtol^-STEPS_Q) (1 + N / STEPS_N) (about the 75th percentile
+of the steps of the same runs) and, for radau13, the 75th percentile of its steps at N = 20
+(STEPS_RADAU13, carried to other N in the same way) at COST_STEP_RADAU13 per step. The
+costs were refitted on 2026-12-15 (bench/calibrate_fidelity.py prints measured / predicted:
+medians 0.5-1 at the rtols the plan picks, radau's formula high by up to 5x at rtol <= 1e-6,
+where radau13 is planned instead).
 Plate and shell cost the same (same unknowns, same integrator) and the plate's error adds to
 the shell's, so at equal cost the shell, the more faithful model, is chosen: the plate is
 chosen only if `models` leaves the shell out. The rule is calibrated for n_modes_max = 20,
@@ -104,7 +112,11 @@ T_END = 3.0                       # horizon of the error definition, in T_sc
 N_TIMES = 601                     # output times of the error definition
 N_LADDER = (4, 6, 8, 10, 12, 14, 16, 20, 24, 30, 40, 50, 60, 80, 100, 120, 160, 200)
 RTOL_LADDER = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7, 1e-8)
+# The solver rtols the plan considers for each integrator (INT_ERROR has one entry per rtol).
+RTOL_LADDERS = {"radau": RTOL_LADDER,
+                "radau13": (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 1e-7, 1e-8)}
 REFERENCE_RTOL = 1e-9             # the converged reference of the calibration
+REFERENCE_METHOD = "radau"
 
 # ------------------------------------------------------------------ calibrated constants
 # Largest error of the shell (N = 20, radau) at each rtol of RTOL_LADDER over the calibration
@@ -122,6 +134,23 @@ INT_ERROR = {
              "strain": (0.11, 0.019, 0.017, 0.0083, 0.0038, 0.0033, 4.5e-4, 3.8e-4, 3.8e-5,
                         3.8e-6)},
 }
+# The same for radau13 over RTOL_LADDERS["radau13"] (82 scenes, 2026-12-15), each entry made
+# at least the entries of the tighter rtols (measured: 3e-4 was more accurate than 1e-4 in
+# the worst scene; a looser rtol is never planned as the more accurate).
+INT_ERROR_RADAU13 = {
+    "history": {
+        "force": (0.089, 0.024, 0.015, 0.0019, 0.00041, 0.00015, 3.3e-05, 4.8e-06, 4.8e-07),
+        "deflection": (0.015, 0.015, 0.015, 0.00078, 0.00025, 8.3e-05, 2.5e-05, 4.7e-07,
+                       8.3e-08),
+        "strain": (0.21, 0.083, 0.083, 0.0047, 0.0004, 0.00019, 6.7e-05, 4.7e-06, 1.4e-06),
+    },
+    "peak": {
+        "force": (0.061, 0.0088, 0.0027, 0.00043, 0.00011, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
+        "deflection": (0.0044, 0.0029, 0.00064, 7.9e-05, 3.3e-05, 1.4e-05, 3.2e-06, 5.4e-08,
+                       2.1e-08),
+        "strain": (0.047, 0.047, 0.047, 0.001, 0.00016, 2.4e-05, 8.9e-06, 2e-06, 7.1e-07),
+    },
+}
 C_TRUNC = {"history": {"force": 8.1, "deflection": 3.9, "strain": 4.5},
            "peak": {"force": 6.4, "deflection": 2.2, "strain": 1.6}}
 C_PLATE = {"history": {"force": 1.7, "deflection": 2.0, "strain": 1.9},
@@ -129,12 +158,19 @@ C_PLATE = {"history": {"force": 1.7, "deflection": 2.0, "strain": 1.9},
 C_QS = {"deflection": 1.2, "strain": 2.6}
 C_KAPPA = 3.5
 C_F2 = 1.75
-# cost model (CPU s on the calibration machine)
-COST_OUT_CLOSED = 5.5e-5
-COST_OUT = 1.6e-4
-COST_STEP = 6.0e-4
+# cost model (CPU s on the calibration machine; refitted 2026-12-15 by least squares on the
+# runs of bench/calibrate_fidelity.py after the batched output sampling)
+COST_OUT_CLOSED = 2.1e-5
+COST_OUT = 2.0e-5
+COST_STEP = 8.3e-4
 COST_STEP_N2 = 6.0e-7
 STEPS_MIN, STEPS_K, STEPS_Q, STEPS_N = 12.0, 2.3, 0.30, 21.0
+# radau13: the 75th percentile of its steps at N = 20 on RTOL_LADDERS["radau13"] (the
+# quantile radau's STEPS_* formula follows) and its CPU per step at N = 20. At loose rtol it
+# takes more steps than at 1e-5 (its extrapolated Newton guesses fail), so the plan keeps it
+# for the tight tolerances where it is the cheaper integrator.
+STEPS_RADAU13 = (254, 132, 106, 72, 62, 58, 65, 76, 90)
+COST_STEP_RADAU13 = 1.15e-3
 
 
 # --------------------------------------------------------------------------- the plan
@@ -194,27 +230,41 @@ def _check_metric(metric) -> str:
     return metric
 
 
-def _interp_rtol(table, rtol: float) -> float:
-    """INT_ERROR entry at rtol (log-log interpolation on RTOL_LADDER, linear beyond)."""
-    if rtol in RTOL_LADDER:
-        return float(table[RTOL_LADDER.index(rtol)])
-    lad = np.log(RTOL_LADDER[::-1])
+def _interp_rtol(table, rtol: float, ladder=RTOL_LADDER) -> float:
+    """Table entry at rtol (log-log interpolation on the ladder, linear below it, the
+    loosest entry above it)."""
+    if rtol in ladder:
+        return float(table[ladder.index(rtol)])
+    lad = np.log(ladder[::-1])
     val = np.log(np.asarray(table[::-1]))
     x = math.log(rtol)
     if x <= lad[0]:
-        return float(math.exp(val[0]) * rtol / RTOL_LADDER[-1])
+        return float(math.exp(val[0]) * rtol / ladder[-1])
     if x >= lad[-1]:
         return float(table[0])
     return float(math.exp(np.interp(x, lad, val)))
 
 
+def _int_error(method: str, metric: str, output: str, rtol: float) -> float:
+    table = INT_ERROR if method == "radau" else INT_ERROR_RADAU13
+    return _interp_rtol(table[metric][output], rtol, RTOL_LADDERS[method])
+
+
 def predicted_cost(model: str, n_modes: int, rtol: float | None,
-                   n_times: int = N_TIMES) -> float:
+                   n_times: int = N_TIMES, method: str = "radau") -> float:
     """CPU seconds of a run (calibration machine; see the module docstring)."""
     if model in ("rigid", "quasistatic"):
         return n_times * COST_OUT_CLOSED * (1.0 if model == "rigid" else 1.6)
-    steps = (STEPS_MIN + STEPS_K * rtol ** -STEPS_Q) * (1.0 + n_modes / STEPS_N)
-    return n_times * COST_OUT + steps * (COST_STEP + COST_STEP_N2 * n_modes**2)
+    per_step = COST_STEP + COST_STEP_N2 * n_modes**2
+    if method == "radau":
+        steps = (STEPS_MIN + STEPS_K * rtol ** -STEPS_Q) * (1.0 + n_modes / STEPS_N)
+    else:
+        # radau13: the calibrated steps at N = 20 and CPU per step at N = 20, carried to
+        # other N as radau's are
+        steps = _interp_rtol(STEPS_RADAU13, rtol, RTOL_LADDERS["radau13"]) * \
+            (1.0 + n_modes / STEPS_N) / (1.0 + 20 / STEPS_N)
+        per_step *= COST_STEP_RADAU13 / (COST_STEP + COST_STEP_N2 * 400)
+    return n_times * COST_OUT + steps * per_step
 
 
 # ------------------------------------------------------------------ the DLD estimate
@@ -351,13 +401,13 @@ def _model_error(model: str, output: str, metric: str, pred: dict, n_modes: int)
         pred["static_trunc"][n_modes][output]
 
 
-def _candidate_error(model, n_modes, rtol, outputs, metric, pred) -> dict:
+def _candidate_error(model, n_modes, rtol, outputs, metric, pred, method="radau") -> dict:
     out = {}
     for o in outputs:
         e = _model_error(model, o, metric, pred, n_modes)
         if model in ("plate", "shell"):
             e += C_TRUNC[metric][o] * pred["trunc"][n_modes][o]
-            e += _interp_rtol(INT_ERROR[metric][o], rtol)
+            e += _int_error(method, metric, o, rtol)
         out[o] = e
     return out
 
@@ -365,10 +415,11 @@ def _candidate_error(model, n_modes, rtol, outputs, metric, pred) -> dict:
 def plan(cone: Cone, outputs=OUTPUTS, rtol: float = 0.05, n_modes_max: int = 20,
          metric: str = "history", models=MODEL_ORDER, n_times: int = N_TIMES,
          gauge_x: float | None = None) -> Plan:
-    """The cheapest of rigid / quasistatic / plate / shell (with N <= n_modes_max and the
-    radau solver_rtol) whose predicted error on `outputs` ("force", "deflection", "strain")
-    is within `rtol` (relative, in (0, 1)) under `metric` ("history" or "peak"), against the
-    full shell with n_modes_max modes. See the module docstring for the rule.
+    """The cheapest of rigid / quasistatic / plate / shell (with N <= n_modes_max, the
+    integrator radau or radau13 and its solver_rtol) whose predicted error on `outputs`
+    ("force", "deflection", "strain") is within `rtol` (relative, in (0, 1)) under `metric`
+    ("history" or "peak"), against the full shell with n_modes_max modes. See the module
+    docstring for the rule.
 
     If no candidate is predicted to meet the tolerance, the most accurate candidate (the
     shell at n_modes_max, the tightest rtol) is returned with meets_tolerance=False."""
@@ -393,24 +444,28 @@ def plan(cone: Cone, outputs=OUTPUTS, rtol: float = 0.05, n_modes_max: int = 20,
     ratio = pred["time_ratio"]
     reg = _regime(ratio)
     ns = sorted(pred["trunc"])
-    candidates = []
+    candidates = []                  # (model, N, solver rtol, errors, cost, method)
     for m in models:
         if m in ("rigid", "quasistatic"):
             for n in ([n_modes_max] if m == "rigid" else ns):
                 errs = _candidate_error(m, n, None, outputs, metric, pred)
-                candidates.append((m, n, None, errs, predicted_cost(m, n, None, n_times)))
+                candidates.append((m, n, None, errs, predicted_cost(m, n, None, n_times),
+                                   "closed-form"))
                 if m == "rigid":
                     break
         else:
-            for n in ns:
-                for r in RTOL_LADDER:
-                    errs = _candidate_error(m, n, r, outputs, metric, pred)
-                    candidates.append((m, n, r, errs, predicted_cost(m, n, r, n_times)))
+            for method, ladder in RTOL_LADDERS.items():
+                for n in ns:
+                    for r in ladder:
+                        errs = _candidate_error(m, n, r, outputs, metric, pred, method)
+                        candidates.append((m, n, r, errs,
+                                           predicted_cost(m, n, r, n_times, method), method))
     rank = {m: i for i, m in enumerate(MODEL_ORDER)}
     feasible = [c for c in candidates if max(c[3].values()) <= tol]
-    # cheapest first; at equal cost (within 2 %) the more faithful model, then more modes
+    # cheapest first; at equal cost (within 2 %) the more faithful model, then more modes,
+    # then the order-5 radau (on which the plan was first proven)
     key = lambda c: (round(math.log(c[4]) / math.log(1.02)), -rank[c[0]], -c[1],
-                     -(c[2] or 1.0))
+                     c[5] != "radau", -(c[2] or 1.0))
     if feasible:
         best = min(feasible, key=key)
         meets = True
@@ -427,8 +482,7 @@ def plan(cone: Cone, outputs=OUTPUTS, rtol: float = 0.05, n_modes_max: int = 20,
     err = max(best[3].values())
     reason = _reason(best, meets, tol, outputs, metric, ratio, reg, pred, alternatives,
                      n_modes_max)
-    return Plan(model=best[0], n_modes=best[1],
-                method="closed-form" if best[2] is None else "radau",
+    return Plan(model=best[0], n_modes=best[1], method=best[5],
                 solver_rtol=best[2], reason=reason, predicted_error=err,
                 predicted_cost=best[4], tolerance=tol, outputs=outputs, metric=metric,
                 time_ratio=ratio, regime=reg, meets_tolerance=meets,
@@ -436,8 +490,8 @@ def plan(cone: Cone, outputs=OUTPUTS, rtol: float = 0.05, n_modes_max: int = 20,
 
 
 def _reason(best, meets, tol, outputs, metric, ratio, reg, pred, alternatives, n_max) -> str:
-    m, n, r, errs, cost = best
-    what = f"{m}" + ("" if r is None else f" with N={n}, radau rtol={r:g}")
+    m, n, r, errs, cost, method = best
+    what = f"{m}" + ("" if r is None else f" with N={n}, {method} rtol={r:g}")
     parts = [f"T_im/T_1^(w) = {ratio:.3g} ({reg} regime)"]
     worst = max(errs, key=errs.get)
     if meets:

@@ -32,20 +32,22 @@ def held_out_scenes(n: int = 10, seed: int = 20240605):
 
 
 def check_scene(cone):
-    """Reference (shell, N=20, rtol 1e-9) and the planned runs of two plans (module level:
-    it runs in the sweep's worker processes)."""
-    ref = run_scene(Scene(cone, dict(n_modes=20, rtol=fid.REFERENCE_RTOL)))
+    """Reference (shell, N=20, the order-5 radau at rtol 1e-9) and the planned runs of four
+    plans, one of them at a tolerance that needs radau13 (module level: it runs in the
+    sweep's worker processes)."""
+    ref = run_scene(Scene(cone, dict(n_modes=20, rtol=fid.REFERENCE_RTOL,
+                                     method=fid.REFERENCE_METHOD)))
     if ref["status"] != "ok":
         return {"status": ref["status"]}
     out = {"status": "ok", "ratio": model.time_ratio(cone), "plans": []}
-    for metric, outputs in (("history", fid.OUTPUTS), ("peak", fid.OUTPUTS),
-                            ("peak", ("force",))):
-        p = fid.plan(cone, outputs=outputs, rtol=0.05, metric=metric)
+    for metric, outputs, tol in (("history", fid.OUTPUTS, 0.05), ("peak", fid.OUTPUTS, 0.05),
+                                 ("peak", ("force",), 0.05), ("history", fid.OUTPUTS, 1e-4)):
+        p = fid.plan(cone, outputs=outputs, rtol=tol, metric=metric)
         run = run_scene(Scene(cone, p.simulate_options()))
         measured = max(fid.errors(run, ref, outputs, metric).values()) \
             if run["status"] == "ok" else math.inf
-        out["plans"].append((metric, outputs, p.model, p.n_modes, p.solver_rtol,
-                             p.predicted_error, measured))
+        out["plans"].append((metric, outputs, tol, p.model, p.n_modes, p.method,
+                             p.solver_rtol, p.predicted_error, measured))
     return out
 
 
@@ -69,8 +71,11 @@ def test_plan_never_exceeds_tolerance_on_held_out_scenes(held_out):
     regimes = {model.regime(r["ratio"]) for r in results}
     assert len(regimes) >= 2
     for cone, r in zip(scenes, results, strict=False):
-        for metric, outputs, m, n, rtol, predicted, measured in r["plans"]:
-            assert measured <= 0.05, (cone, metric, outputs, m, n, rtol, predicted, measured)
+        for metric, outputs, tol, m, n, method, rtol, predicted, measured in r["plans"]:
+            assert measured <= tol, (cone, metric, outputs, m, n, method, rtol, predicted,
+                                     measured)
+    # the tight plans integrate with radau13, the cheaper integrator there
+    assert {r["plans"][-1][5] for r in results} == {"radau13"}
 
 
 def test_plan_uses_cheap_models_where_they_suffice():
@@ -80,7 +85,7 @@ def test_plan_uses_cheap_models_where_they_suffice():
     assert fid.plan(cone, metric="peak").model == "quasistatic"
     assert fid.plan(cone, outputs="force", metric="peak").model == "rigid"
     p = fid.plan(cone)
-    assert p.model == "shell" and p.method == "radau" and p.solver_rtol is not None
+    assert p.model == "shell" and p.method in ("radau", "radau13") and p.solver_rtol is not None
     assert p.meets_tolerance and p.predicted_error <= 0.05
     assert "quasi-static regime" in p.reason and "free vibration" in p.reason
     impulsive = fid.plan(model.Cone.case1(), metric="peak")
