@@ -6,10 +6,11 @@ Draws `--scenes` random cones (steel and two aluminium alloys, R in {0.128, 0.5,
 beta 1-20 deg, h/R 0.003-0.05, V 0.5-30 m/s, kept if 0.05 < T_im/T_1^(w) < 20), runs on each
 (model.sweep, a local process pool) the reference (shell, N=20, radau rtol 1e-9), the rigid
 and quasi-static models, the plate, the shell at N = 4..16 (rtol 1e-8: truncation only) and at
-N = 20 over the rtol ladders of radau and of radau13 (integration only), measures `model.fidelity.errors` for both
-metrics, computes the cheap predictors and prints, for every constant, the largest
-measured / predicted ratio and the constant with the 1.5 margin. Scenes whose reference
-breaks down (WagnerBreakdown) are counted and left out. `--data` caches the runs (pickle).
+N = 20 over the rtol ladders of radau and of radau13 (integration only), measures
+`model.fidelity.errors` for both metrics, computes the cheap predictors and prints, for every
+constant, the largest measured / predicted ratio and the constant with the 1.5 margin.
+Scenes whose reference breaks down (WagnerBreakdown) are counted and left out. `--data`
+caches the runs (pickle).
 
 The constants in model/fidelity.py were set from this script's output (seed 11, 90 scenes,
 82 without breakdown), rounded up; INT_ERROR_RADAU13, STEPS_RADAU13 and the cost constants
