@@ -388,7 +388,9 @@ def wp_jobs(cfg, cone, case, n_modes, budget, section="wp"):
     law = rk4_law(cone, n_modes)
     for m in methods:
         if m in RADAU_FAMILY:
-            settings = [{"rtol": r} for r in sorted(radau, reverse=True)]
+            # radau13 runs an rtol looser than its max_rtol at max_rtol: no duplicate runs
+            cap = getattr(model.integrators.METHODS[m], "max_rtol", 1.0)
+            settings = [{"rtol": r} for r in sorted(radau, reverse=True) if r <= cap]
         elif m == "paper-rk4":
             das = sorted({min(0.1, f * law) for f in factors} |
                          (set(cfg["rk4_extra"]) if (section == "wp" and n_modes == 20

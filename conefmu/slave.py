@@ -56,8 +56,9 @@ class ConeFMUBase(FmiSlave):
         par("nu", unit="1", min=1e-6, max=0.499999, description="Poisson ratio, 0 < nu < 0.5")
         par("rho", unit="kg/m3", min=1.0, max=1e5, description="density of the liquid")
         par("rtol", unit="1", min=1e-12, max=1e-3,
-            description="relative tolerance of the time integration (Radau IIA); with "
-                        "fidelity = auto the plan sets it")
+            description="relative tolerance of the time integration (Radau IIA of order "
+                        "13; an rtol above 1e-5 runs at 1e-5); with fidelity = auto the plan "
+                        "sets it")
         par("fidelity", vtype=str,
             description="model: shell (the paper's cone), plate (Scolan, delta = 0), "
                         "quasistatic (rigid-cone load on the static shell), rigid (closed "

@@ -114,7 +114,7 @@ N_LADDER = (4, 6, 8, 10, 12, 14, 16, 20, 24, 30, 40, 50, 60, 80, 100, 120, 160, 
 RTOL_LADDER = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7, 1e-8)
 # The solver rtols the plan considers for each integrator (INT_ERROR has one entry per rtol).
 RTOL_LADDERS = {"radau": RTOL_LADDER,
-                "radau13": (1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 3e-6, 1e-6, 1e-7, 1e-8)}
+                "radau13": (1e-5, 3e-6, 1e-6, 1e-7, 1e-8)}   # looser runs at 1e-5
 REFERENCE_RTOL = 1e-9             # the converged reference of the calibration
 REFERENCE_METHOD = "radau"
 
@@ -135,20 +135,18 @@ INT_ERROR = {
                         3.8e-6)},
 }
 # The same for radau13 over RTOL_LADDERS["radau13"] (82 scenes, 2026-12-15), each entry made
-# at least the entries of the tighter rtols (measured: 3e-4 was more accurate than 1e-4 in
-# the worst scene; a looser rtol is never planned as the more accurate).
+# at least the entries of the tighter rtols (a looser rtol is never planned as the more
+# accurate).
 INT_ERROR_RADAU13 = {
     "history": {
-        "force": (0.089, 0.024, 0.015, 0.0019, 0.00041, 0.00015, 3.3e-05, 4.8e-06, 4.8e-07),
-        "deflection": (0.015, 0.015, 0.015, 0.00078, 0.00025, 8.3e-05, 2.5e-05, 4.7e-07,
-                       8.3e-08),
-        "strain": (0.21, 0.083, 0.083, 0.0047, 0.0004, 0.00019, 6.7e-05, 4.7e-06, 1.4e-06),
+        "force": (0.00041, 0.00015, 3.3e-05, 4.8e-06, 4.8e-07),
+        "deflection": (0.00025, 8.3e-05, 2.5e-05, 4.7e-07, 8.3e-08),
+        "strain": (0.0004, 0.00019, 6.7e-05, 4.7e-06, 1.4e-06),
     },
     "peak": {
-        "force": (0.061, 0.0088, 0.0027, 0.00043, 0.00011, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
-        "deflection": (0.0044, 0.0029, 0.00064, 7.9e-05, 3.3e-05, 1.4e-05, 3.2e-06, 5.4e-08,
-                       2.1e-08),
-        "strain": (0.047, 0.047, 0.047, 0.001, 0.00016, 2.4e-05, 8.9e-06, 2e-06, 7.1e-07),
+        "force": (0.00011, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
+        "deflection": (3.3e-05, 1.4e-05, 3.2e-06, 5.4e-08, 2.1e-08),
+        "strain": (0.00016, 2.4e-05, 8.9e-06, 2e-06, 7.1e-07),
     },
 }
 C_TRUNC = {"history": {"force": 8.1, "deflection": 3.9, "strain": 4.5},
@@ -166,10 +164,10 @@ COST_STEP = 8.3e-4
 COST_STEP_N2 = 6.0e-7
 STEPS_MIN, STEPS_K, STEPS_Q, STEPS_N = 12.0, 2.3, 0.30, 21.0
 # radau13: the 75th percentile of its steps at N = 20 on RTOL_LADDERS["radau13"] (the
-# quantile radau's STEPS_* formula follows) and its CPU per step at N = 20. At loose rtol it
-# takes more steps than at 1e-5 (its extrapolated Newton guesses fail), so the plan keeps it
-# for the tight tolerances where it is the cheaper integrator.
-STEPS_RADAU13 = (254, 132, 106, 72, 62, 58, 65, 76, 90)
+# quantile radau's STEPS_* formula follows) and its CPU per step at N = 20. Looser rtols
+# run at 1e-5 (integrators.RadauIIA.max_rtol: there its steps are limited by Newton
+# failures), so the ladder stops there.
+STEPS_RADAU13 = (62, 58, 65, 76, 90)
 COST_STEP_RADAU13 = 1.15e-3
 
 

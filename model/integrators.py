@@ -479,11 +479,25 @@ class RadauIIA(Radau5):
 
     At the accuracy the loads need, the high modes are resolved with steps of the order of
     their period, where the order of the method pays: at N = 20 and error 1e-6 on the gauge
-    strain, order 13 takes ~55 steps where order 5 takes ~330 (docs/performance.md)."""
+    strain, order 13 takes ~55 steps where order 5 takes ~330 (docs/performance.md).
+
+    An rtol looser than `max_rtol` is run at max_rtol. Looser steps are limited by the
+    Newton iteration, not by accuracy: over the 82 scenes of bench/calibrate_fidelity.py
+    radau13 took a median of 122 steps at rtol 1e-3 (up to 1017, most of the work in failed
+    Newton iterations) against 39 at 1e-5, so a looser rtol would cost more and give less.
+    `rtol_requested` keeps what was asked; the order-5 "radau" is the method for loose
+    tolerances."""
 
     stages = 7
     hold_after_rejection = True
     cold_restart = True
+    max_rtol = 1e-5
+
+    def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
+                 **options):
+        rtol = check_rtol(rtol)
+        self.rtol_requested = rtol
+        super().__init__(system, y0, rtol=min(rtol, self.max_rtol), atol=atol, **options)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -547,6 +561,7 @@ RadauIIA._set_constants()
 
 class Radau9(RadauIIA):
     stages = 5
+    max_rtol = 1.0                # no cap: its loose-tolerance behaviour was not measured
 
 
 class ScipyStepper:

@@ -160,12 +160,34 @@ def test_default_is_radau13_and_its_state_restores_to_the_last_bit():
     assert [s.advance_to(t).a for t in times] == first
 
 
-@pytest.mark.parametrize("rtol", [1e-2, 1e-3])
-def test_loose_tolerance_does_not_thrash(rtol):
-    """At loose tolerances the extrapolated Newton start of a long order-13 step can put a
+@pytest.mark.parametrize("method, rtol", [("radau9", 1e-2), ("radau9", 1e-3),
+                                          ("radau13", 1e-2), ("radau13", 1e-3)])
+def test_loose_tolerance_does_not_thrash(method, rtol):
+    """At loose tolerances the extrapolated Newton start of a long high-order step can put a
     stage past a' = 0; the step then restarts from y0 instead of being halved again and again
-    (before that fix: 114-131 steps and 211-261 rejections here)."""
+    (radau9 at 1e-2 here: 16 steps and 11 rejections, 75 and 67 without the restart; radau13
+    before it: 114-131 steps and 211-261 rejections). radau13 now runs such an rtol at its
+    max_rtol (next test)."""
     cone = Cone.case2(12.0)
-    s = model.Solver(cone, 20, rtol=rtol)
+    s = model.Solver(cone, 20, method=method, rtol=rtol)
     s.advance_to(3 * cone.T_sc)
     assert s.nsteps < 50 and s.stepper.nrejected < 40, (s.nsteps, s.stepper.nrejected)
+
+
+def test_loose_rtol_runs_at_max_rtol():
+    """radau13 runs an rtol looser than max_rtol = 1e-5 at 1e-5: on this calibration scene
+    (T_im/T_1^(w) = 9) rtol 1e-3 as asked took 1017 steps and 725 rejections, most of them
+    failed Newton iterations, where 1e-5 takes 74. The run at 1e-3 is now the run at 1e-5,
+    step for step, and says what was asked."""
+    cone = Cone(h=0.0016550433896220628, beta=0.10671084486688323, V=0.5456970310103568,
+                R=0.128, E=1.2e11, rho_s=2700.0)
+    runs = {}
+    for rtol in (1e-3, 1e-5):
+        s = model.Solver(cone, 20, method="radau13", rtol=rtol)
+        s.advance_to(3 * cone.T_sc)
+        runs[rtol] = s
+    loose, tight = runs[1e-3], runs[1e-5]
+    assert loose.stepper.rtol_requested == 1e-3 and loose.stepper.rtol == 1e-5
+    assert loose.nsteps == tight.nsteps < 100
+    np.testing.assert_array_equal(loose.stepper.y, tight.stepper.y)
+    assert model.Solver(cone, 20, method="radau9", rtol=1e-3).stepper.rtol == 1e-3
