@@ -389,8 +389,8 @@ def wp_jobs(cfg, cone, case, n_modes, budget, section="wp"):
     for m in methods:
         if m in RADAU_FAMILY:
             # radau13 runs an rtol looser than its max_rtol at max_rtol: no duplicate runs
-            cap = getattr(model.integrators.METHODS[m], "max_rtol", 1.0)
-            settings = [{"rtol": r} for r in sorted(radau, reverse=True) if r <= cap]
+            settings = [{"rtol": r} for r in sorted(radau, reverse=True)
+                        if r <= model.integrators.max_rtol(m)]
         elif m == "paper-rk4":
             das = sorted({min(0.1, f * law) for f in factors} |
                          (set(cfg["rk4_extra"]) if (section == "wp" and n_modes == 20
@@ -963,7 +963,7 @@ def main(argv=None) -> int:
         ref_cpu = sum(s["ref_cpu"] for s in proof_ok)
         models_used = {}
         for p in rows:
-            label = p["model"] if p.get("method", "closed-form") == "closed-form" else \
+            label = p["model"] if p["method"] == "closed-form" else \
                 f"{p['model']} ({p['method']})"
             models_used[label] = models_used.get(label, 0) + 1
         proof_stats[name] = {
@@ -1172,7 +1172,7 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         add("\nScenes outside the tolerance:\n")
         for s, p in bad:
             add(f"- {p['config']}: {_scene(s['cone'])} (T_im/T1w = {s['ratio']:.3g}): "
-                f"{p['model']} N={p['n_modes']} {p.get('method', '')} rtol={p['rtol']}, predicted "
+                f"{p['model']} N={p['n_modes']} {p['method']} rtol={p['rtol']}, predicted "
                 f"{p['predicted']:.3g}, measured {p['measured']:.3g}")
 
     add("\n## Omissions\n")

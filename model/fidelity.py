@@ -243,9 +243,11 @@ def _interp_rtol(table, rtol: float, ladder=RTOL_LADDER) -> float:
     return float(math.exp(np.interp(x, lad, val)))
 
 
+INT_ERRORS = {"radau": INT_ERROR, "radau13": INT_ERROR_RADAU13}     # keyed as RTOL_LADDERS
+
+
 def _int_error(method: str, metric: str, output: str, rtol: float) -> float:
-    table = INT_ERROR if method == "radau" else INT_ERROR_RADAU13
-    return _interp_rtol(table[metric][output], rtol, RTOL_LADDERS[method])
+    return _interp_rtol(INT_ERRORS[method][metric][output], rtol, RTOL_LADDERS[method])
 
 
 def predicted_cost(model: str, n_modes: int, rtol: float | None,
@@ -261,7 +263,7 @@ def predicted_cost(model: str, n_modes: int, rtol: float | None,
         # other N as radau's are
         steps = _interp_rtol(STEPS_RADAU13, rtol, RTOL_LADDERS["radau13"]) * \
             (1.0 + n_modes / STEPS_N) / (1.0 + 20 / STEPS_N)
-        per_step *= COST_STEP_RADAU13 / (COST_STEP + COST_STEP_N2 * 400)
+        per_step *= COST_STEP_RADAU13 / (COST_STEP + COST_STEP_N2 * 20**2)
     return n_times * COST_OUT + steps * per_step
 
 

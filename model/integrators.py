@@ -605,6 +605,12 @@ METHODS = {
 }
 
 
+def max_rtol(method: str) -> float:
+    """The loosest rtol `method` runs at: a looser one is run at this (RadauIIA.max_rtol);
+    1.0 where there is no such cap."""
+    return getattr(METHODS[method], "max_rtol", 1.0)
+
+
 def make_stepper(method: str, system, y0, **options):
     if not isinstance(method, str) or method not in METHODS:
         raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
