@@ -14,14 +14,15 @@ needs da ~ 1e-3 for 1e-6: the problem is not stiff at that accuracy, so an impli
 gains nothing from its stability there, only from its order: the order-5 radau needs about
 as many right-hand sides as RK4, radau13 a fraction of them.
 
-It also gives what bounds the default at N = 20 (why it is ~2.5x, not 5x, faster than
-LSODA at error 1e-6): (d) the per-step error |R(i theta) - e^(i theta)| of Radau IIA on a free
-oscillation of phase theta = omega h per step, and omega_n h of the modes on the steps of
-radau13 and of LSODA; (e) where the CPU of one radau13 run goes (cProfile over repeated
-runs). Both methods need about the same number of right-hand sides: LSODA's (explicit
-Adams) steps are held by the stability of mode N, radau13's by the resolution of the modes
-that carry the strain; radau13 evaluates its 7 stages in one batched call but pays a fixed
-cost per step (stage tables, factorisations, Jacobian) as large as its Newton iterations.
+It also gives what bounds the default at N = 20: (d) the per-step error
+|R(i theta) - e^(i theta)| of Radau IIA on a free oscillation of phase theta = omega h per
+step, and omega_n h of the modes on the steps of
+radau13 and of LSODA; (e) the CPU of one radau13 run with the compiled kernel and with its
+numpy code, and where it goes (cProfile over repeated runs). Both methods need about the
+same number of right-hand sides: LSODA's (explicit Adams) steps are held by the stability of
+mode N, radau13's by the resolution of the modes that carry the strain; radau13 evaluates
+its 7 stages at once, and in numpy paid a fixed cost per step as large as its Newton
+iterations, which the compiled kernel removes.
 
 Run:  python bench/radau_order.py [--out docs/radau_order.md]
 """
@@ -45,7 +46,7 @@ import numpy as np  # noqa: E402
 import work_precision as wp  # noqa: E402
 
 import model  # noqa: E402
-from model import integrators  # noqa: E402
+from model import integrators, kernel  # noqa: E402
 
 
 def fixed_step(cls):
@@ -102,54 +103,84 @@ def resolution(cone, N, ref_rtol=1e-8):
     return md, lines
 
 
-def cost_split(cone, N, repeats=10):
-    """(e): CPU per radau13 run (rtol 1e-8) split by what the profiler sees."""
-    def run():
-        s = model.Solver(cone, N, method="radau13", rtol=1e-8)
-        while s.penetration is None:
-            s._take_step()
-        return s
-    run()
+def _integrate(cone, N):
+    s = model.Solver(cone, N, method="radau13", rtol=1e-8)
+    while s.penetration is None:
+        s._take_step()
+    return s
+
+
+def _profile(cone, N, repeats):
+    _integrate(cone, N)
     prof = cProfile.Profile()
     prof.enable()
     for _ in range(repeats):
-        s = run()
+        s = _integrate(cone, N)
     prof.disable()
     stats = pstats.Stats(prof).stats
-    total = sum(v[2] for v in stats.values())     # tottime: every function once
 
     def cum(name):
         return sum(v[3] for k, v in stats.items() if k[2] == name) / repeats
+    return s, sum(v[2] for v in stats.values()) / repeats, cum
 
+
+def cost_split(cone, N, repeats=10):
+    """(e): CPU per radau13 run (rtol 1e-8) with the compiled kernel and with its numpy
+    code, and the compiled run split by what the profiler sees."""
+    rows, runs = [], {}
+    for label, compiled in (("compiled kernel (model/kernel.py)", True),
+                            ("numpy code (CONEFMU_KERNEL=numpy)", False)):
+        saved = kernel.available
+        if not compiled:
+            kernel.available = lambda: False
+        try:
+            with_out = min(wp.run_case(cone, N, "radau13", {"rtol": 1e-8})["cpu"]
+                           for _ in range(7))
+            integ = []
+            for _ in range(7):
+                t0 = time.process_time()
+                s = _integrate(cone, N)
+                integ.append(time.process_time() - t0)
+            runs[compiled] = s
+            rows.append((label, with_out, min(integ), s.nsteps, s.nfev))
+        finally:
+            kernel.available = saved
+    md = ["| radau13, rtol 1e-8 | CPU with 601 outputs [ms] | integration only [ms] | "
+          "per step [us] | steps | rhs |", "|---|---|---|---|---|---|"]
+    for label, with_out, integ, steps, nfev in rows:
+        md.append(f"| {label} | {1e3 * with_out:.1f} | {1e3 * integ:.1f} | "
+                  f"{1e6 * integ / steps:.0f} | {steps} | {nfev} |")
+    lines = [f"the same steps and right-hand sides with both codes "
+             f"({rows[0][3]} / {rows[1][3]} steps): the same iteration to rounding "
+             "(tests/test_kernel.py); speed-up of the integration "
+             f"{rows[1][2] / rows[0][2]:.2f}x, of the whole run {rows[1][1] / rows[0][1]:.2f}x"]
+    s, total, cum = _profile(cone, N, repeats)
+    steps = s.nsteps
     parts = {
-        "stage tables (Q, Q', S, f and M^-1 at the 7 stages)": cum("_tables_at"),
-        "Newton iterations without the stage tables": cum("_newton") - cum("_tables_at"),
-        "LU factorisations (1 real, 3 complex, 2N x 2N)": cum("_factor"),
-        "Jacobian": cum("jacobian"),
-        "end-point slope (rhs at a1, y1, with its kinematics)": cum("rhs"),
+        "stage tables (C: Q, Q', S, f and the Cholesky factor of M at the 7 stages)":
+            cum("stage_tables"),
+        "Newton iterations and error estimate (C: radau_attempt)": cum("attempt"),
+        "factorisations (C: four N x N, with the rank-one update)": cum("factor"),
+        "Jacobian parts (numpy)": cum("jacobian_parts"),
+        "end-point slope (rhs at a1, y1; C for M^-1)": cum("rhs"),
     }
     parts["the rest (step control, dense output, solver's checks)"] = \
-        total / repeats - sum(parts.values())
-    steps = s.nsteps
-    per_run = total / repeats
-    md = ["| part | CPU per run [ms] | per step [us] |", "|---|---|---|"]
+        total - sum(parts.values())
+    md += ["", "| part of the compiled run | CPU per run [ms] | per step [us] |", "|---|---|---|"]
     for label, t in parts.items():
         md.append(f"| {label} | {1e3 * t:.1f} | {1e6 * t / steps:.0f} |")
-    md.append(f"| all (profiled) | {1e3 * per_run:.1f} | {1e6 * per_run / steps:.0f} |")
-    note = (f"{steps} steps, {s.nfev} right-hand sides ({s.nfev / steps:.0f} per step), "
-            f"mean Newton iterations per step {(s.nfev - steps) / steps / 7:.1f}; the profiler "
-            "adds its own overhead to every call")
-    plain = min(wp.run_case(cone, N, "radau13", {"rtol": 1e-8})["cpu"] for _ in range(5))
-    note += (f"; without the profiler the whole run (with the 601 outputs) takes "
-             f"{plain:.3f} s (least of 5)")
+    md.append(f"| all (profiled) | {1e3 * total:.1f} | {1e6 * total / steps:.0f} |")
+    lines.append(f"{steps} steps, {s.nfev} right-hand sides ({s.nfev / steps:.0f} per step), "
+                 f"mean Newton iterations per step {(s.nfev - steps) / steps / 7:.1f}; the "
+                 "profiler adds its own overhead to every Python call")
     lsoda = min((wp.run_case(cone, N, "LSODA", {"rtol": 1e-7}) for _ in range(3)),
                 key=lambda r: r["cpu"])
-    lsoda_line = (f"LSODA at rtol = 1e-7 (about error 1e-6 on the strain): {lsoda['nsteps']} "
-                  f"steps, {lsoda['nfev']} right-hand sides, CPU {lsoda['cpu']:.3f} s with the "
-                  f"outputs (least of 3): {1e6 * lsoda['cpu'] / lsoda['nfev']:.0f} us per "
-                  "right-hand side, nearly all of it per-step overhead of the scipy wrapper "
-                  "and the Python right-hand side")
-    return md, [note, lsoda_line]
+    lines.append(f"LSODA at rtol = 1e-7 (about error 1e-6 on the strain): {lsoda['nsteps']} "
+                 f"steps, {lsoda['nfev']} right-hand sides, CPU {lsoda['cpu']:.3f} s with the "
+                 f"outputs (least of 3): {1e6 * lsoda['cpu'] / lsoda['nfev']:.0f} us per "
+                 "right-hand side, nearly all of it per-step overhead of the scipy wrapper "
+                 "and the Python right-hand side")
+    return md, lines
 
 
 def main(argv=None) -> int:
@@ -235,14 +266,17 @@ def main(argv=None) -> int:
                 "curve (2026-12-15).\n\n"
                 "## Where the CPU of a radau13 run goes\n\n" + "\n".join(cost_md)
                 + "\n\n" + "\n".join(f"- {x}" for x in cost_lines)
-                + "\n\nA step's fixed cost (stage tables, factorisations, Jacobian, "
-                "end-point slope) is about that of its Newton iterations; each is dominated "
-                "by the per-call overhead of numpy and LAPACK on 20 x 20 and 40 x 40 "
-                "matrices, not by arithmetic. With about as many right-hand sides as LSODA, "
-                "radau13 wins by evaluating them 7 at a time and loses part of it again to "
-                "that overhead: the ~2.5x at error 1e-6 in docs/performance.md, and why the "
-                "5x target is not reached at N = 20. At N = 60 the stability bound of the "
-                "explicit methods shrinks as lambda_N^-2 and the gap grows.\n")
+                + "\n\nradau13 needs about as many right-hand sides as LSODA and wins by "
+                "evaluating them 7 at a time. In numpy, a step's fixed cost (stage tables, "
+                "four 2N x 2N LU factorisations, Jacobian, end-point slope) was about that of "
+                "its Newton iterations, nearly all of it per-call overhead on 20 x 20 and "
+                "40 x 40 matrices: ~2.5x over LSODA at error 1e-6. The compiled kernel "
+                "(radau_kernel.c, built on first use) runs the stage tables, the Newton "
+                "iteration and the error estimate without the interpreter, and factorises "
+                "s^2 a'^2 M + K / alpha (N x N) with a rank-one update instead of the "
+                "2N x 2N matrices; what is left in Python is the step control. At N = 60 the "
+                "stability bound of the explicit methods shrinks as lambda_N^-2 and the gap "
+                "grows.\n")
         args.out.write_text(head + "\n".join(md) + "\n\n" +
                             "\n".join(f"- {o}" for o in orders) + tail)
     return 0

@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from . import kernel
 from .tables import Tables
 
 __all__ = ["ImpactSystem", "WagnerBreakdown", "Kinematics"]
@@ -38,7 +39,7 @@ class WagnerBreakdown(ArithmeticError):
 class Kinematics:
     """Everything the loads need at one instant of the impact stage (dimensionless)."""
     __slots__ = ("a", "t", "y", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num",
-                 "den", "K_alpha_b")
+                 "den", "K_alpha_b", "MinvQ")
 
 
 class ImpactSystem:
@@ -55,6 +56,7 @@ class ImpactSystem:
         self.nfev = 0
         self.njev = 0
         self._stage_key = None
+        self._kernel_stage_key = self._kernel_hydro = self._kernel_end = None
         self._at_cache = {}
         self._last_kin = None
 
@@ -72,11 +74,18 @@ class ImpactSystem:
             return last
         N, g = self.N, self.gamma
         Q, dQ, S, f = self._at(a)
-        M = self.eye + g * S
         b, q = y[:N], y[N:]
-        bdot = np.linalg.solve(M, q - g * f)
-        num = 1.0 - Q @ bdot
-        den = 0.25 * math.pi + dQ @ b
+        end = self._kernel_end
+        if end is not None and end[0] == a:
+            # the end point of the last Radau step: its tables and Cholesky factor are there
+            out = kernel.end_point(end[1], g, y)
+            bdot, MinvQ = out[:N], out[N:2 * N]
+            num, den = float(out[2 * N]), float(out[2 * N + 1])
+        else:
+            bdot = np.linalg.solve(self.eye + g * S, q - g * f)
+            MinvQ = None
+            num = 1.0 - Q @ bdot
+            den = 0.25 * math.pi + dQ @ b
         if check and not (num > 0.0 and den > 0.0 and math.isfinite(num * den)):
             self._breakdown(a, b, Q, num, den)
         k = Kinematics()
@@ -85,6 +94,7 @@ class ImpactSystem:
         k.adot = num / den
         k.t = 0.25 * math.pi * a + b @ Q
         k.bddot = None
+        k.MinvQ = MinvQ
         k.y = np.array(y, dtype=float)           # a copy: callers may change y in place
         self._last_kin = k
         return k
@@ -153,10 +163,13 @@ class ImpactSystem:
         hit = self._at_cache.get(a)
         if hit is None:
             hit = self.hydro.at(a)
-            if len(self._at_cache) >= 4:
-                self._at_cache.pop(next(iter(self._at_cache)))
-            self._at_cache[a] = hit
+            self._remember_at(a, hit)
         return hit
+
+    def _remember_at(self, a: float, tables):
+        if len(self._at_cache) >= 4:
+            self._at_cache.pop(next(iter(self._at_cache)))
+        self._at_cache[a] = tables
 
     def _tables_at(self, a: np.ndarray):
         """Q, Q', f and M^-1 at the abscissae a, remembered for the last set of abscissae:
@@ -167,6 +180,21 @@ class ImpactSystem:
             self._stage_tables = (Q, dQ, f, np.linalg.inv(self.eye + self.gamma * S))
             self._stage_key = key
         return self._stage_tables
+
+    def stage_tables(self, a: np.ndarray) -> "kernel.StageTables":
+        """`_tables_at` by the compiled kernel (model/kernel.py), remembered the same way,
+        with the Cholesky factor of M in place of M^-1."""
+        key = a.tobytes()
+        if key != self._kernel_stage_key:
+            if self._kernel_hydro is None:
+                self._kernel_hydro = kernel.HydroArrays(self.hydro, self.K_alpha)
+            st = self._kernel_stage = kernel.stage_tables(self._kernel_hydro, self.gamma, a)
+            self._kernel_stage_key = key
+            # A Radau step's last stage is its end point, whose kinematics come next.
+            self._remember_at(float(a[-1]), tuple(st.view(name)[-1]
+                                                  for name in ("Q", "dQ", "S", "f")))
+            self._kernel_end = (float(a[-1]), st)
+        return self._kernel_stage
 
     def rhs_many(self, a: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """dy/da at several (a_i, y_i) at once (Radau's three stages)."""
@@ -196,6 +224,18 @@ class ImpactSystem:
         J[N:, :N] = -self.K_alpha / k.adot
         J -= np.outer(F, grad_adot) / k.adot**2
         return J
+
+    def jacobian_parts(self, a: float, y: np.ndarray):
+        """`jacobian` as J = [[0, M0^-1], [-K/alpha, 0]] / a' - u g^T: (a', M0, u, g), with
+        M0 = M(a), u = (dy/dt) / a'^2 and g = grad a'. The compiled Radau kernel solves with
+        s I - J through the N x N matrix s^2 a'^2 M0 + K/alpha (radau_kernel.c)."""
+        self.njev += 1
+        k = self.kinematics(a, y, check=False)
+        M0 = self.eye + self.gamma * k.S
+        F = np.concatenate([k.bdot, -(self.K_alpha @ k.b)])
+        MinvQ = np.linalg.solve(M0, k.Q) if k.MinvQ is None else k.MinvQ
+        grad_adot = np.concatenate([-(k.num / k.den**2) * k.dQ, -MinvQ / k.den])
+        return k.adot, M0, F / k.adot**2, grad_adot
 
     def typical_scales(self):
         """Estimates of the largest |b| and |q| of the run, from the quasi-static response

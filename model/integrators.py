@@ -25,6 +25,7 @@ import math
 import numpy as np
 from scipy.linalg import lapack
 
+from . import kernel
 from .cone import check_real
 
 # LAPACK's getrf/getrs directly: scipy.linalg's lu_factor/lu_solve wrappers cost more than
@@ -287,6 +288,27 @@ class Radau5:
         self.h_lu = None
         self.Z_prev = None
 
+    def _attempt(self, h, extrapolate):
+        """The starting guess (the last collocation polynomial extrapolated, or 0), the
+        Newton iteration and, if it converged, the embedded error estimate: (ok, Z, rate,
+        err, err_norm, Z^T e / h, the error scale at (y, y1)); the last four None if not."""
+        y = self.y
+        Z0 = self._extrapolate(h) if extrapolate else np.zeros((self.stages, self.n))
+        ok, Z, rate = self._newton(h, Z0, self._scale(y, y))
+        if not ok:
+            return False, Z, rate, None, None, None, None
+        ZE = Z.T @ self.error_weights / h
+        err = self._solve_real(self.f + ZE)
+        scale = self._scale(y, y + Z[-1])
+        return True, Z, rate, err, _rms(err / scale), ZE, scale
+
+    def _jacobian(self, a, y):
+        return self.sys.jacobian(a, y)
+
+    def _solve_real(self, r):
+        """(mu_real / h I - J)^-1 r: the error estimate's filter."""
+        return lu_solve(self.LU[0], r)
+
     def _factor(self, h):
         eye = np.eye(self.n)
         self.LU = (lu_factor(_MU_REAL / h * eye - self.J),
@@ -326,12 +348,12 @@ class Radau5:
         return False, Z, rate
 
     def step(self) -> Step:
-        a, y, f = self.a, self.y, self.f
+        a, y = self.a, self.y
         h = min(self.h, 1.0 - a)
         if 1.0 - a - h < 1e-12:
             h = 1.0 - a
         if self.J is None:
-            self.J = self.sys.jacobian(a, y)
+            self.J = self._jacobian(a, y)
             self.jac_fresh = True
         last_error = None
         self._n_iter = 0
@@ -343,11 +365,9 @@ class Radau5:
             if self.LU is None or self.h_lu != h:
                 self._factor(h)
             extrapolate = self.Z_prev is not None and not cold_start
-            Z0 = self._extrapolate(h) if extrapolate else np.zeros((self.stages, self.n))
-            scale = self._scale(y, y)
             self._n_iter = 0
             try:
-                ok, Z, rate = self._newton(h, Z0, scale)
+                ok, Z, rate, err, err_norm, ZE, scale = self._attempt(h, extrapolate)
             except ArithmeticError as exc:
                 ok, Z, rate = False, None, None
                 last_error = exc
@@ -359,7 +379,7 @@ class Radau5:
                 continue
             if not ok:
                 if not self.jac_fresh:
-                    self.J = self.sys.jacobian(a, y)
+                    self.J = self._jacobian(a, y)
                     self.jac_fresh = True
                 else:
                     h *= 0.5
@@ -367,16 +387,10 @@ class Radau5:
                 self.nrejected += 1
                 continue
             y1 = y + Z[-1]
-            ZE = Z.T @ self.error_weights / h
-            err0 = f + ZE
-            lu_r = self.LU[0]
-            err = lu_solve(lu_r, err0)
-            scale = self._scale(y, y1)
-            err_norm = _rms(err / scale)
             if err_norm > 1:
                 # Hairer's refinement for the first rejected step: damp the stiff error part.
                 try:
-                    err2 = lu_solve(lu_r, self.sys.rhs(a, y + err) + ZE)
+                    err2 = self._solve_real(self.sys.rhs(a, y + err) + ZE)
                     if np.all(np.isfinite(err2)):
                         err = err2
                         err_norm = _rms(err / scale)
@@ -404,7 +418,7 @@ class Radau5:
         self.nsteps += 1
         # Keep the Jacobian while Newton converges fast (scipy's rule); refresh it otherwise.
         if self._n_iter > 2 and (rate is None or rate > 1e-3):
-            self.J = self.sys.jacobian(a1, y1)
+            self.J = self._jacobian(a1, y1)
             self.jac_fresh = True
             self.LU = None
         else:
@@ -497,6 +511,9 @@ class RadauIIA(Radau5):
                  **options):
         rtol = check_rtol(rtol)
         self.rtol_requested = rtol
+        # The compiled iteration (model/kernel.py) where it was built and the system gives
+        # its Jacobian in parts; otherwise the numpy code below, the same iteration.
+        self.compiled = hasattr(system, "jacobian_parts") and kernel.available()
         super().__init__(system, y0, rtol=min(rtol, self.max_rtol), atol=atol, **options)
 
     def __init_subclass__(cls, **kwargs):
@@ -513,7 +530,46 @@ class RadauIIA(Radau5):
         cls._powers = np.arange(1, cls.stages + 1)[:, None]
         cls.exponent = -1.0 / (cls.stages + 1)
 
+    def _attempt(self, h, extrapolate):
+        if not self.compiled:
+            return super()._attempt(h, extrapolate)
+        stages = self.sys.stage_tables(self.a + h * self.nodes)
+        status, Z, self._n_iter, rate, nfev, err, err_norm, ZE, scale = kernel.attempt(
+            self._method_arrays(), self.LU, stages, self.sys._kernel_hydro, self.sys.gamma, h,
+            self.y, self.f, self.Z_prev if extrapolate else None,
+            self.h_prev if extrapolate else 1.0,
+            self.rtol, self.atol_blocks, self.newton_tol, _NEWTON_MAXITER)
+        self.sys.nfev += nfev
+        return status == 1, Z, (None if status < 0 else rate), err, err_norm, ZE, scale
+
+    @classmethod
+    def _method_arrays(cls):
+        """The method's constants for the kernel, made once per class (never part of a
+        saved state: a class attribute)."""
+        arrays = cls.__dict__.get("_kernel_method")
+        if arrays is None:
+            arrays = kernel.MethodArrays(cls._k)
+            cls._kernel_method = arrays
+        return arrays
+
+    def _jacobian(self, a, y):
+        if self.compiled:
+            return self.sys.jacobian_parts(a, y)
+        return self.sys.jacobian(a, y)
+
+    def _solve_real(self, r):
+        if self.compiled:
+            return kernel.solve(self.LU, 0, r)
+        return lu_solve(self.LU[0], r)
+
     def _factor(self, h):
+        if self.compiled:
+            k = self._k
+            sv = np.concatenate([[k["mu_real"] / h], k["mu_complex"] / h])
+            self.LU = kernel.factor(sv, *self.J, self.sys.K_alpha)
+            self.h_lu = h
+            self.nlu += 1
+            return
         k, eye = self._k, np.eye(self.n)
         self.LU = [lu_factor(k["mu_real"] / h * eye - self.J)] + \
             [lu_factor(m / h * eye - self.J) for m in k["mu_complex"]]

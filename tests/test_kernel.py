@@ -1,0 +1,230 @@
+"""The compiled Radau kernel (model/kernel.py, model/radau_kernel.c) and its numpy fallback.
+
+Each compiled piece is checked against an independent computation: the reduced N x N solve
+with Sherman-Morrison against a dense LU of the full 2N x 2N iteration matrix built from
+ImpactSystem.jacobian, the stage tables against hydro.at_many, the end point against the
+numpy kinematics. Whole runs with and without the kernel must take the same steps (the same
+iteration, so the same decisions) and agree to far below the tolerance. Building: the
+shared library lands in the table cache and is reused; without a compiler, or with a broken
+one, radau13 runs its numpy code with a warning; CONEFMU_KERNEL selects either."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import model
+from model import integrators as I
+from model import kernel
+
+pytestmark = pytest.mark.skipif(not kernel.available(), reason="no C compiler on this machine")
+
+
+def _mid_run_stepper(rtol=1e-8):
+    cone = model.Cone.case2(12.0)
+    solver = model.Solver(cone, 20, method="radau13", rtol=rtol)
+    solver.advance_to(0.4 * cone.T_sc)
+    return solver
+
+
+def test_reduced_solve_equals_a_dense_solve_of_the_full_iteration_matrix():
+    solver = _mid_run_stepper()
+    st, system = solver.stepper, solver.system
+    a, y = st.a, st.y
+    J = system.jacobian(a, y)                        # the full 2N x 2N matrix, numpy path
+    parts = system.jacobian_parts(a, y)
+    h = 0.02
+    k = st._k
+    sv = np.concatenate([[k["mu_real"] / h], k["mu_complex"] / h])
+    it = kernel.factor(sv, *parts, system.K_alpha)
+    rng = np.random.default_rng(3)
+    r = rng.standard_normal(len(y))
+    x = kernel.solve(it, 0, r)
+    dense = np.linalg.solve(sv[0].real * np.eye(len(y)) - J, r)
+    assert np.abs(x - dense).max() <= 1e-11 * np.abs(dense).max()
+    with pytest.raises(ValueError, match="system index"):
+        kernel.solve(it, len(sv), r)
+
+
+def test_the_newton_iteration_matches_the_numpy_code_on_one_step():
+    """One attempt of a step (starting guess, Newton, error estimate) by both codes: the
+    numpy one factorises s_k I - J as 2N x 2N complex matrices with LAPACK."""
+    solver = _mid_run_stepper()
+    st = solver.stepper
+    h = st.h
+    st.J = st._jacobian(st.a, st.y)
+    st._factor(h)
+    ok_c, Z_c, _, err_c, norm_c, ZE_c, scale_c = st._attempt(h, True)
+    iters_c = st._n_iter
+    st.compiled = False
+    st.J = st._jacobian(st.a, st.y)
+    st._factor(h)
+    ok_n, Z_n, _, err_n, norm_n, ZE_n, scale_n = st._attempt(h, True)
+    assert ok_c and ok_n and st._n_iter == iters_c
+    assert np.abs(Z_c - Z_n).max() <= 1e-9 * np.abs(Z_n).max()
+    np.testing.assert_allclose(scale_c, scale_n, rtol=1e-12)
+    assert abs(norm_c - norm_n) <= 1e-6 * norm_n
+
+
+def test_stage_tables_equal_the_hydrodynamic_tables():
+    tables = model.get_tables(20, 0.3)
+    hydro, K_alpha = tables.hydro, np.ascontiguousarray(tables.K(0.05) / 0.02)
+    a = np.array([0.0, 1e-9, 0.003, 0.2, 0.5, 0.77, 1.0])
+    st = kernel.stage_tables(kernel.HydroArrays(hydro, K_alpha), 0.7, a)
+    Q, dQ, S, f = hydro.at_many(a)
+    for name, ref in (("Q", Q), ("dQ", dQ), ("S", S), ("f", f)):
+        assert np.abs(st.view(name) - ref).max() <= 1e-14 * np.abs(ref).max(), name
+    L = st.view("L")
+    assert np.all(np.triu(L, 1) == 0)
+    M = np.eye(20) + 0.7 * S
+    assert np.abs(L @ L.transpose(0, 2, 1) - M).max() <= 1e-14 * np.abs(M).max()
+
+
+def test_end_point_kinematics_equal_the_numpy_kinematics():
+    solver = _mid_run_stepper()
+    system, st = solver.system, solver.stepper
+    a1 = float(st.a + st.h * st.nodes[-1])
+    system.stage_tables(st.a + st.h * st.nodes)
+    y = st.y + 1e-3 * np.random.default_rng(1).standard_normal(len(st.y)) * np.abs(st.y).max()
+    system._last_kin = None
+    k_c = system.kinematics(a1, y, check=False)
+    assert k_c.MinvQ is not None                         # came from the kernel
+    system._kernel_end = None
+    system._last_kin = None
+    k_n = system.kinematics(a1, y, check=False)
+    assert k_n.MinvQ is None
+    np.testing.assert_allclose(k_c.bdot, k_n.bdot, rtol=1e-12, atol=1e-14 * np.abs(k_n.bdot).max())
+    assert abs(k_c.num - k_n.num) < 1e-13 and abs(k_c.den - k_n.den) < 1e-13
+    M = np.eye(system.N) + system.gamma * k_n.S
+    np.testing.assert_allclose(k_c.MinvQ, np.linalg.solve(M, k_n.Q), rtol=1e-11,
+                               atol=1e-13 * np.abs(k_n.Q).max())
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9])
+def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
+    cone = model.Cone.case2(12.0)
+    t = np.linspace(0.0, 2.5 * cone.T_sc, 120)
+    runs = {}
+    for mode in ("c", "numpy"):
+        if mode == "numpy":
+            monkeypatch.setattr(kernel, "available", lambda: False)
+        solver = model.Solver(cone, 20, method="radau13", rtol=rtol)
+        assert solver.stepper.compiled == (mode == "c")
+        snaps = solver.sample(t)
+        runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),
+                      np.array([s.b for s in snaps]))
+    (n_c, f_c, F_c, b_c), (n_n, f_n, F_n, b_n) = runs["c"], runs["numpy"]
+    assert (n_c, f_c) == (n_n, f_n)
+    assert np.abs(F_c - F_n).max() <= 1e-9 * np.abs(F_n).max()
+    assert np.abs(b_c - b_n).max() <= 1e-9 * np.abs(b_n).max()
+
+
+def test_saved_state_repeats_the_compiled_run_to_the_last_bit():
+    cone = model.Cone.case2(12.0)
+    solver = model.Solver(cone, 20, method="radau13", rtol=1e-8)
+    assert solver.stepper.compiled
+    solver.advance_to(0.3 * cone.T_sc)
+    state = solver.get_state()
+    first = solver.advance_to(0.8 * cone.T_sc)
+    solver.set_state(state)
+    again = solver.advance_to(0.8 * cone.T_sc)
+    assert np.array_equal(first.b, again.b) and first.F == again.F
+
+
+def _python(code, env):
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
+                          text=True, env={**os.environ, **env}, timeout=300)
+
+
+def test_library_is_built_once_into_the_cache_and_then_loaded(tmp_path):
+    code = """
+        from model import kernel, integrators
+        import model, warnings
+        warnings.simplefilter("error")
+        assert kernel.available()
+        s = model.Solver(model.Cone.case2(12.0), 8, method="radau13")
+        assert s.stepper.compiled
+        print(sorted(p.name for p in kernel.cache_dir().iterdir() if p.suffix == ".so"))
+    """
+    env = {"CONEFMU_CACHE_DIR": str(tmp_path), "CONEFMU_KERNEL": ""}
+    first = _python(code, env)
+    assert first.returncode == 0, first.stderr
+    built = list(tmp_path.rglob("radau_kernel-*.so"))
+    assert len(built) == 1 and built[0].name in first.stdout
+    mtime = built[0].stat().st_mtime_ns
+    second = _python(code, env)
+    assert second.returncode == 0, second.stderr
+    assert built[0].stat().st_mtime_ns == mtime                     # loaded, not rebuilt
+
+
+def test_without_a_compiler_radau13_runs_its_numpy_code(tmp_path):
+    code = """
+        import warnings
+        import shutil
+        from model import kernel
+        import model
+        kernel._compilers = lambda: []
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")          # no compiler at all: no warning either
+            assert kernel.lib() is None
+        s = model.Solver(model.Cone.case2(12.0), 8, method="radau13")
+        assert not s.stepper.compiled
+        snap = s.advance_to(2 * model.Cone.case2(12.0).T_sc)
+        assert s.status != "failed" and snap.stage == 2 and snap.F == snap.F, s.status
+        print("ok")
+    """
+    done = _python(code, {"CONEFMU_CACHE_DIR": str(tmp_path), "CONEFMU_KERNEL": ""})
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr
+
+
+def test_a_broken_compiler_warns_and_falls_back(tmp_path):
+    bad = tmp_path / "cc"
+    bad.write_text("#!/bin/sh\necho 'cc: broken on purpose' >&2\nexit 1\n")
+    bad.chmod(0o755)
+    code = """
+        import warnings
+        from model import kernel
+        kernel._compilers = lambda: [%r]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            assert kernel.lib() is None
+        assert any("numpy code" in str(w.message) and "broken on purpose" in str(w.message)
+                   for w in caught), [str(w.message) for w in caught]
+        print("ok")
+    """ % str(bad)
+    env = {"CONEFMU_CACHE_DIR": str(tmp_path / "cache"), "CONEFMU_KERNEL": "",
+           "TMPDIR": str(tmp_path / "tmp")}
+    (tmp_path / "tmp").mkdir()
+    done = _python(code, env)
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr
+    assert not list(tmp_path.rglob("*.so")) and not list(tmp_path.rglob("*.tmp"))
+
+
+def test_conefmu_kernel_selects_the_code(tmp_path):
+    numpy_only = _python("""
+        from model import kernel
+        import model
+        assert kernel.lib() is None
+        assert not model.Solver(model.Cone.case2(12.0), 8, method="radau13").stepper.compiled
+        print("ok")
+    """, {"CONEFMU_KERNEL": "numpy"})
+    assert numpy_only.returncode == 0 and "ok" in numpy_only.stdout, numpy_only.stderr
+    must_build = _python("""
+        from model import kernel
+        kernel._compilers = lambda: []
+        kernel.lib()
+    """, {"CONEFMU_KERNEL": "c", "CONEFMU_CACHE_DIR": str(tmp_path)})
+    assert must_build.returncode != 0
+    assert "CONEFMU_KERNEL=c" in must_build.stderr and "could not be built" in must_build.stderr
+
+
+def test_order_5_radau_is_not_affected():
+    """Only RadauIIA (radau9, radau13) uses the kernel; radau keeps LAPACK's 2N x 2N LU."""
+    solver = model.Solver(model.Cone.case2(12.0), 8, method="radau")
+    assert not hasattr(solver.stepper, "compiled")
+    assert isinstance(solver.stepper, I.Radau5)
