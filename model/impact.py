@@ -39,7 +39,7 @@ class WagnerBreakdown(ArithmeticError):
 class Kinematics:
     """Everything the loads need at one instant of the impact stage (dimensionless)."""
     __slots__ = ("a", "t", "y", "b", "q", "bdot", "bddot", "adot", "Q", "dQ", "S", "f", "num",
-                 "den", "K_alpha_b", "MinvQ")
+                 "den", "K_alpha_b", "compiled")
 
 
 class ImpactSystem:
@@ -78,12 +78,12 @@ class ImpactSystem:
         end = self._kernel_end
         if end is not None and end[0] == a:
             # the end point of the last Radau step: its tables and Cholesky factor are there
-            out = kernel.end_point(end[1], g, y)
-            bdot, MinvQ = out[:N], out[N:2 * N]
-            num, den = float(out[2 * N]), float(out[2 * N + 1])
+            compiled = kernel.end_point(end[1], self._kernel_hydro, g, y)
+            bdot = compiled[:N]
+            num, den = float(compiled[2 * N]), float(compiled[2 * N + 1])
         else:
             bdot = np.linalg.solve(self.eye + g * S, q - g * f)
-            MinvQ = None
+            compiled = None
             num = 1.0 - Q @ bdot
             den = 0.25 * math.pi + dQ @ b
         if check and not (num > 0.0 and den > 0.0 and math.isfinite(num * den)):
@@ -94,7 +94,7 @@ class ImpactSystem:
         k.adot = num / den
         k.t = 0.25 * math.pi * a + b @ Q
         k.bddot = None
-        k.MinvQ = MinvQ
+        k.compiled = compiled        # the kernel's end-point values (kernel.end_point)
         k.y = np.array(y, dtype=float)           # a copy: callers may change y in place
         self._last_kin = k
         return k
@@ -152,6 +152,8 @@ class ImpactSystem:
             # shrink it; whether the Wagner condition really fails is judged on accepted
             # states only (Solver._take_step).
             return np.full_like(y, np.nan)
+        if k.compiled is not None:
+            return k.compiled[2 * self.N + 2:4 * self.N + 2].copy()
         out = np.empty_like(y)
         out[:self.N] = k.bdot / k.adot
         out[self.N:] = -(self.K_alpha @ k.b) / k.adot
@@ -231,10 +233,15 @@ class ImpactSystem:
         s I - J through the N x N matrix s^2 a'^2 M0 + K/alpha (radau_kernel.c)."""
         self.njev += 1
         k = self.kinematics(a, y, check=False)
+        N = self.N
+        if k.compiled is not None:
+            c = k.compiled
+            return k.adot, c[8 * N + 2:].reshape(N, N), c[4 * N + 2:6 * N + 2], \
+                c[6 * N + 2:8 * N + 2]
         M0 = self.eye + self.gamma * k.S
         F = np.concatenate([k.bdot, -(self.K_alpha @ k.b)])
-        MinvQ = np.linalg.solve(M0, k.Q) if k.MinvQ is None else k.MinvQ
-        grad_adot = np.concatenate([-(k.num / k.den**2) * k.dQ, -MinvQ / k.den])
+        grad_adot = np.concatenate([-(k.num / k.den**2) * k.dQ,
+                                    -np.linalg.solve(M0, k.Q) / k.den])
         return k.adot, M0, F / k.adot**2, grad_adot
 
     def typical_scales(self):

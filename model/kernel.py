@@ -111,7 +111,7 @@ def _load(path: Path):
         "radau_attempt": [_i, _i, _i, _d, _d, _p, _p, _d, _p, _p, _p, _p, _d] + [_p] * 6
         + [_d, _d, _d, _d, _i] + [_p] * 7,
         "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 5,
-        "end_point": [_i] + [_p] * 4 + [_d, _p, _p],
+        "end_point": [_i] + [_p] * 6 + [_d, _p, _p],
     }
     for name, argtypes in signatures.items():
         fn = getattr(cdll, name)
@@ -322,13 +322,14 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
     return status, Z, int(out[0]), rate, int(out[2]), vec[0], float(out[3]), vec[1], vec[2]
 
 
-def end_point(st: StageTables, gamma, y) -> np.ndarray:
-    """At the last stage of st (a step's end, c = 1): (db/dt, M^-1 Q, num, den) as one array
-    of 2N + 2 values (ImpactSystem.kinematics, and the gradient of a' in jacobian_parts)."""
+def end_point(st: StageTables, hydro: HydroArrays, gamma, y) -> np.ndarray:
+    """At the last stage of st (a step's end, c = 1), one array: db/dt (N), M^-1 Q (N), num,
+    den, the slope dy/da (2N), u (2N), g (2N) and M (N x N, flat) of radau_kernel.c's
+    end_point: ImpactSystem.kinematics, rhs and jacobian_parts there."""
     N, s = st.N, st.s
-    out = np.empty(2 * N + 2)
-    Q, dQ, f, L = st.addresses(st.NAMES[:4])
+    out = np.empty(8 * N + 2 + N * N)
+    Q, dQ, f, L, S = st.addresses(st.NAMES)
     row, mat = 8 * N * (s - 1), 8 * N * N * (s - 1)           # bytes to the last stage
-    lib().end_point(N, L + mat, Q + row, dQ + row, f + row, float(gamma),
-                    _checked(y, (2 * N,)), _addr(out))
+    lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
+                    float(gamma), _checked(y, (2 * N,)), _addr(out))
     return out

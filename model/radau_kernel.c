@@ -401,14 +401,18 @@ static int tables_at(int s, int N, int P, int order, int G, const double *a, con
     return info;
 }
 
-/* The end point of a step, at the last stage (c = 1) of its tables: M^-1 (q - gamma f),
-   M^-1 Q (for the gradient of a'), 1 - Q.db/dt and pi/4 + Q'.b (ImpactSystem.kinematics).
-   out: 2N + 2 values (db/dt, M^-1 Q, num, den). */
+/* The end point of a step, at the last stage (c = 1) of its tables: what
+   ImpactSystem.kinematics, rhs and jacobian_parts need there. out (8N + 2 + N^2 values):
+   db/dt = M^-1 (q - gamma f), M^-1 Q, num = 1 - Q.db/dt, den = pi/4 + Q'.b, the slope dy/da,
+   u = (dy/dt) / a'^2, g = grad a' = (-(num/den^2) Q', -M^-1 Q / den) and M = I + gamma S.
+   Nothing is checked: the caller judges num and den (a' may be <= 0 or not finite). */
 int end_point(int N, const double *L, const double *Q, const double *dQ, const double *f,
-              double gamma, const double *y, double *out)
+              const double *S, const double *Kalpha, double gamma, const double *y,
+              double *out)
 {
     const double *b = y, *q = y + N;
-    double *bdot = out, *MQ = out + N;
+    double *bdot = out, *MQ = out + N, *slope = out + 2 * N + 2, *u = slope + 2 * N;
+    double *g = u + 2 * N, *M = g + 2 * N;
     for (int r = 0; r < N; r++) {
         double acc = q[r] - gamma * f[r], acc2 = Q[r];
         for (int c = 0; c < r; c++) { acc -= L[r * N + c] * bdot[c]; acc2 -= L[r * N + c] * MQ[c]; }
@@ -425,6 +429,19 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     for (int r = 0; r < N; r++) { num -= Q[r] * bdot[r]; den += dQ[r] * b[r]; }
     out[2 * N] = num;
     out[2 * N + 1] = den;
+    double adot = num / den;
+    for (int r = 0; r < N; r++) {
+        double kb = 0.0;
+        for (int c = 0; c < N; c++) kb += Kalpha[r * N + c] * b[c];
+        slope[r] = bdot[r] / adot;
+        slope[N + r] = -kb / adot;
+        u[r] = bdot[r] / (adot * adot);
+        u[N + r] = -kb / (adot * adot);
+        g[r] = -(num / (den * den)) * dQ[r];
+        g[N + r] = -MQ[r] / den;
+    }
+    for (int r = 0; r < N * N; r++) M[r] = gamma * S[r];
+    for (int r = 0; r < N; r++) M[r * N + r] += 1.0;
     return 0;
 }
 

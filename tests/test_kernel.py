@@ -85,24 +85,24 @@ def test_stage_tables_equal_the_hydrodynamic_tables():
     assert np.abs(L @ L.transpose(0, 2, 1) - M).max() <= 1e-14 * np.abs(M).max()
 
 
-def test_end_point_kinematics_equal_the_numpy_kinematics():
+def test_end_point_kinematics_slope_and_jacobian_equal_the_numpy_ones():
     solver = _mid_run_stepper()
     system, st = solver.system, solver.stepper
     a1 = float(st.a + st.h * st.nodes[-1])
     system.stage_tables(st.a + st.h * st.nodes)
     y = st.y + 1e-3 * np.random.default_rng(1).standard_normal(len(st.y)) * np.abs(st.y).max()
-    system._last_kin = None
-    k_c = system.kinematics(a1, y, check=False)
-    assert k_c.MinvQ is not None                         # came from the kernel
-    system._kernel_end = None
-    system._last_kin = None
-    k_n = system.kinematics(a1, y, check=False)
-    assert k_n.MinvQ is None
-    np.testing.assert_allclose(k_c.bdot, k_n.bdot, rtol=1e-12, atol=1e-14 * np.abs(k_n.bdot).max())
-    assert abs(k_c.num - k_n.num) < 1e-13 and abs(k_c.den - k_n.den) < 1e-13
-    M = np.eye(system.N) + system.gamma * k_n.S
-    np.testing.assert_allclose(k_c.MinvQ, np.linalg.solve(M, k_n.Q), rtol=1e-11,
-                               atol=1e-13 * np.abs(k_n.Q).max())
+    values = {}
+    for mode in ("c", "numpy"):
+        system._last_kin = None
+        if mode == "numpy":
+            system._kernel_end = None
+        k = system.kinematics(a1, y, check=False)
+        assert (k.compiled is not None) == (mode == "c")
+        values[mode] = (k.bdot, k.num, k.den, system.rhs(a1, y), *system.jacobian_parts(a1, y))
+    for name, c, n in zip(("bdot", "num", "den", "slope", "adot", "M0", "u", "g"),
+                          values["c"], values["numpy"], strict=True):
+        c, n = np.asarray(c), np.asarray(n)
+        assert np.abs(c - n).max() <= 1e-12 * max(np.abs(n).max(), 1e-300), name
 
 
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9])
