@@ -72,10 +72,11 @@ closed forms COST_OUT_CLOSED per output time; integrated models
 COST_OUT per output time + n_steps (COST_STEP + COST_STEP_N2 N^2) with, for radau,
 n_steps = (STEPS_MIN + STEPS_K rtol^-STEPS_Q) (1 + N / STEPS_N) (about the 75th percentile
 of the steps of the same runs) and, for radau13, the 75th percentile of its steps at N = 20
-(STEPS_RADAU13, carried to other N in the same way) at COST_STEP_RADAU13 per step. The
-costs were refitted on 2026-12-15 (bench/calibrate_fidelity.py prints measured / predicted:
-medians 0.5-1 at the rtols the plan picks, radau's formula high by up to 5x at rtol <= 1e-6,
-where radau13 is planned instead).
+(STEPS_RADAU13, carried to other N in the same way) at COST_STEP_RADAU13 per step (with the
+compiled kernel, model/kernel.py). The costs were refitted on 2026-12-15
+(bench/calibrate_fidelity.py prints measured / predicted: medians 0.5-1 at the rtols the
+plan picks, radau's formula high by up to 5x at rtol <= 1e-6, where radau13 is planned
+instead).
 Plate and shell cost the same (same unknowns, same integrator) and the plate's error adds to
 the shell's, so at equal cost the shell, the more faithful model, is chosen: the plate is
 chosen only if `models` leaves the shell out. The rule is calibrated for n_modes_max = 20,
@@ -136,17 +137,20 @@ INT_ERROR = {
 }
 # The same for radau13 over RTOL_LADDERS["radau13"] (82 scenes, 2026-12-15), each entry made
 # at least the entries of the tighter rtols (a looser rtol is never planned as the more
-# accurate).
+# accurate), and the largest of three calibrations: the numpy code and two builds of the
+# compiled kernel. The kernel takes the same steps to rounding, but at rtol 1e-5 one scene's
+# strain-history error moved 3x between builds (its Newton failures, and so its steps, hang
+# on the last bits).
 INT_ERROR_RADAU13 = {
     "history": {
         "force": (0.00041, 0.00015, 3.3e-05, 4.8e-06, 4.8e-07),
         "deflection": (0.00025, 8.3e-05, 2.5e-05, 4.7e-07, 8.3e-08),
-        "strain": (0.0004, 0.00019, 6.7e-05, 4.7e-06, 1.4e-06),
+        "strain": (0.0014, 0.0002, 7.0e-05, 4.7e-06, 1.4e-06),
     },
     "peak": {
-        "force": (0.00011, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
+        "force": (0.00014, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
         "deflection": (3.3e-05, 1.4e-05, 3.2e-06, 5.4e-08, 2.1e-08),
-        "strain": (0.00016, 2.4e-05, 8.9e-06, 2e-06, 7.1e-07),
+        "strain": (0.00016, 2.5e-05, 8.9e-06, 2e-06, 7.1e-07),
     },
 }
 C_TRUNC = {"history": {"force": 8.1, "deflection": 3.9, "strain": 4.5},
@@ -168,7 +172,10 @@ STEPS_MIN, STEPS_K, STEPS_Q, STEPS_N = 12.0, 2.3, 0.30, 21.0
 # run at 1e-5 (integrators.RadauIIA.max_rtol: there its steps are limited by Newton
 # failures), so the ladder stops there.
 STEPS_RADAU13 = (62, 58, 65, 76, 90)
-COST_STEP_RADAU13 = 1.15e-3
+# with the compiled kernel (model/kernel.py; refitted 2026-12-15): 3.3e-4 s, against 1.15e-3
+# for its numpy code, which a machine without a C compiler runs. There the plan overrates
+# radau13 by ~2x in cost, which can change which model it picks but not the error it predicts.
+COST_STEP_RADAU13 = 3.3e-4
 
 
 # --------------------------------------------------------------------------- the plan
