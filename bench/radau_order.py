@@ -50,8 +50,9 @@ from model import integrators, kernel  # noqa: E402
 
 
 def fixed_step(cls):
-    """`cls` at a constant step `da`: the error estimate is made to accept every step (the
-    Newton iteration still converges to the usual tolerance)."""
+    """`cls` at a constant step `da`: every converged step is accepted (its error estimate is
+    reported as 0); the Newton iteration converges to the usual tolerance, with the compiled
+    kernel as with the numpy code."""
 
     class FixedStep(cls):
         da = 1e-2
@@ -60,8 +61,9 @@ def fixed_step(cls):
             self.h = self.da
             return super().step()
 
-        def _scale(self, y0, y1):
-            return super()._scale(y0, y1) * 1e12
+        def _attempt(self, h, extrapolate):
+            ok, Z, rate, err, err_norm, ZE, scale = super()._attempt(h, extrapolate)
+            return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale
     return FixedStep
 
 
@@ -119,8 +121,12 @@ def _profile(cone, N, repeats):
     prof.disable()
     stats = pstats.Stats(prof).stats
 
-    def cum(name):
-        return sum(v[3] for k, v in stats.items() if k[2] == name) / repeats
+    def cum(name, module=""):
+        """Cumulative time of the functions called `name` (in files ending with `module`):
+        ImpactSystem.stage_tables and kernel.stage_tables share a name, and one calls the
+        other."""
+        return sum(v[3] for k, v in stats.items()
+                   if k[2] == name and k[0].endswith(module)) / repeats
     return s, sum(v[2] for v in stats.values()) / repeats, cum
 
 
@@ -158,7 +164,7 @@ def cost_split(cone, N, repeats=10):
     steps = s.nsteps
     parts = {
         "stage tables (C: Q, Q', S, f and the Cholesky factor of M at the 7 stages)":
-            cum("stage_tables"),
+            cum("stage_tables", "kernel.py"),
         "Newton iterations and error estimate (C: radau_attempt)": cum("attempt"),
         "factorisations (C: four N x N, with the rank-one update)": cum("factor"),
         "Jacobian parts (numpy)": cum("jacobian_parts"),

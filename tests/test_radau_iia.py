@@ -107,8 +107,9 @@ def _fixed_step_error(cls, h):
             self.h = h
             return super().step()
 
-        def _scale(self, y0, y1):
-            return super()._scale(y0, y1) * 1e12          # accept every step
+        def _attempt(self, h_, extrapolate):             # accept every converged step
+            ok, Z, rate, err, err_norm, ZE, scale = super()._attempt(h_, extrapolate)
+            return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale
 
     sys_ = Oscillator()
     y0 = np.array([1.0, 0.0, 0.5, -0.5])
