@@ -282,16 +282,16 @@ def _duhamel(omega, t, load):
     slope = (load[1:] - load[:-1]) / (t1 - t0)
     icpt = load[:-1] - slope * t0
 
-    def primitive(tt):
-        c, s = np.cos(omega * tt), np.sin(omega * tt)
+    c, s = np.cos(omega * t[:, None]), np.sin(omega * t[:, None])     # once for the grid
+
+    def primitive(tt, c, s):
         return (icpt * s / omega + slope * (tt * s / omega + c / omega**2),
                 -icpt * c / omega + slope * (-tt * c / omega + s / omega**2))
-    c1, s1 = primitive(t1)
-    c0, s0 = primitive(t0)
+    c1, s1 = primitive(t1, c[1:], s[1:])
+    c0, s0 = primitive(t0, c[:-1], s[:-1])
     zero = np.zeros((1, len(omega)))
     Ic = np.vstack([zero, np.cumsum(c1 - c0, axis=0)])
     Is = np.vstack([zero, np.cumsum(s1 - s0, axis=0)])
-    c, s = np.cos(omega * t[:, None]), np.sin(omega * t[:, None])
     return (s * Ic - c * Is) / omega, c * Ic + s * Is
 
 
@@ -300,6 +300,21 @@ def _operators(n_modes: int, nu: float, gauge: float):
     tables = get_tables(n_modes, nu)
     psi = tables.modes.psi(np.linspace(0.0, 1.0, 101))
     return tables, psi, ModeIntegrals(tables.modes, nu, [gauge])
+
+
+@functools.lru_cache(maxsize=64)
+def _impact_grid(n_modes: int, nu: float, n_impact: int):
+    """a on the estimate's impact-stage grid, Q and Q' there, and Q(1): the same for every
+    cone with these N and nu (a = t / t_im), so a plan, which estimates 9 (N, delta) pairs,
+    looks them up instead of interpolating each time. Read-only."""
+    hydro = get_tables(n_modes, nu).hydro
+    a1 = np.linspace(0.0, 1.0, n_impact + 1)
+    QdQ = hydro.interp(a1)
+    out = (a1, np.ascontiguousarray(QdQ[..., 0]), np.ascontiguousarray(QdQ[..., 1]),
+           hydro.Q(1.0))
+    for x in out:
+        x.flags.writeable = False
+    return out
 
 
 def estimate(cone: Cone, n_modes: int = 20, delta: float | None = None,
@@ -319,9 +334,7 @@ def estimate(cone: Cone, n_modes: int = 20, delta: float | None = None,
     omega = np.sqrt(mu / alpha)
     t_im = math.pi / 4
     t1 = np.linspace(0.0, t_im, n_impact + 1)
-    a1 = t1 / t_im
-    QdQ = hydro.interp(a1)
-    Q, dQ = QdQ[..., 0], QdQ[..., 1]
+    a1, Q, dQ, Q_one = _impact_grid(n_modes, float(cone.nu), n_impact)
     p = gamma * (8.0 * a1[:, None] ** 2 / math.pi**2) * Q
     C, Cdot = _duhamel(omega, t1, p @ B)
     t2 = np.linspace(0.0, max(t_end - t_im, 1e-9), n_free + 1)[1:]
@@ -334,7 +347,7 @@ def estimate(cone: Cone, n_modes: int = 20, delta: float | None = None,
     b_qs = np.vstack([((p @ B) * (alpha / mu)) @ B.T, np.zeros((len(t2), n_modes))])
     num = 1.0 - (Q * bdot).sum(axis=1)
     den = 0.25 * math.pi + (dQ * b[:n1]).sum(axis=1)
-    M1_Q1 = np.linalg.solve(M1, hydro.Q(1.0))
+    M1_Q1 = np.linalg.solve(M1, Q_one)
     return {"t": np.concatenate([t1, t_im + t2]), "n_impact": n1,
             "w": np.abs(b @ psi).max(axis=1), "strain": b @ op,
             "w_qs": np.abs(b_qs @ psi).max(axis=1), "strain_qs": b_qs @ op,

@@ -161,6 +161,15 @@ def test_validate_fmu(fmu20, fmu8):
     assert validate_fmu(str(fmu8)) == []
 
 
+def test_fmu_ships_the_kernel_source_of_the_package(unzipped20):
+    """The FMU's model/ carries radau_kernel.c, byte for byte the package's: its instances
+    then load the library compiled once per machine (model/kernel.py keys it by the source's
+    hash), instead of compiling in every unpacked copy."""
+    from model import kernel
+    shipped = Path(unzipped20) / "resources" / "model" / "radau_kernel.c"
+    assert shipped.read_bytes() == kernel.SOURCE.read_bytes()
+
+
 def test_model_description(fmu20, fmu8):
     md = fmpy.read_model_description(str(fmu20))
     by_name = {v.name: v for v in md.modelVariables}
