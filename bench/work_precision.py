@@ -1057,8 +1057,8 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
         "evaluations: a machine-independent measure of "
         "the work (Radau's stages count one each). Where the time goes at N = 20 (observed "
         "orders of Radau IIA 5 and 13, the error split between the stages, why stability "
-        "buys nothing there, what sets radau13's step, the CPU of a step split into its "
-        "parts, and why that bounds the lead over LSODA): "
+        "buys nothing there, what sets radau13's step, and the CPU of a step with the "
+        "compiled kernel and with its numpy code, split into its parts): "
         "[radau_order.md](radau_order.md), made by `python bench/radau_order.py --out "
         "docs/radau_order.md`.\n")
 
