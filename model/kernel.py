@@ -88,11 +88,12 @@ def _build(target: Path) -> Path | None:
                 os.unlink(tmp)
                 continue
             if done.returncode == 0:
+                os.chmod(tmp, 0o755)                 # whatever the umask: see _trusted
                 os.replace(tmp, target)
                 return target
             errors.append(f"{' '.join(cmd)}: {done.stderr.strip()[:300]}")
             os.unlink(tmp)
-    _state["build_errors"] = errors
+    _state.setdefault("build_errors", []).extend(errors)
     return None
 
 
@@ -131,15 +132,22 @@ def lib():
         cdll = None
         suffix = ".dll" if sys.platform == "win32" else ".so"
         name = f"radau_kernel-{_key()}{suffix}"
-        candidates = [cache_dir() / name, Path(tempfile.gettempdir()) / "conefmu" / name]
-        for path in candidates:
-            try:
-                if not path.exists() and _build(path) is None:
-                    continue
-                cdll = _load(path)
-                break
-            except OSError as exc:
-                _state.setdefault("build_errors", []).append(f"{path}: {exc}")
+        shared = cache_dir() / name
+        try:
+            if not shared.exists():
+                _build(shared)
+            if shared.exists():
+                if _trusted(shared):
+                    cdll = _load(shared)
+                else:
+                    _state.setdefault("build_errors", []).append(
+                        f"{shared}: not loaded, since another user could have written it "
+                        "(the file or its folder is writable by others or owned by another "
+                        "user)")
+        except OSError as exc:
+            _state.setdefault("build_errors", []).append(f"{shared}: {exc}")
+        if cdll is None and _compilers():
+            cdll = _load_private(name)
         if cdll is None and os.environ.get("CONEFMU_KERNEL", "").lower() == "c":
             raise RuntimeError("CONEFMU_KERNEL=c but the Radau kernel could not be built: "
                                + "; ".join(_state.get("build_errors", ["no C compiler"])))
@@ -150,6 +158,32 @@ def lib():
                           RuntimeWarning, stacklevel=2)
         _state["lib"] = cdll
         return cdll
+
+
+def _trusted(path: Path) -> bool:
+    """A shared library is code: load one only if this user (or root) owns it and its folder,
+    the file is writable by its owner only and the folder by no one but its owner and group."""
+    if not hasattr(os, "getuid"):             # Windows: the cache is in the user's profile
+        return True
+    uid = os.getuid()
+    f, d = path.stat(), path.parent.stat()
+    return (f.st_uid in (uid, 0) and d.st_uid in (uid, 0) and not f.st_mode & 0o022
+            and not d.st_mode & 0o002)
+
+
+def _load_private(name: str):
+    """Build into a new private folder (mode 0700) and load from there: the fallback when the
+    cache cannot be written or its library is not trusted; costs a compilation per process."""
+    folder = Path(tempfile.mkdtemp(prefix="conefmu-kernel-"))
+    try:
+        path = _build(folder / name)
+        return None if path is None else _load(path)
+    except OSError as exc:
+        _state.setdefault("build_errors", []).append(f"{folder}: {exc}")
+        return None
+    finally:
+        if sys.platform != "win32":           # a loaded library may be unlinked on POSIX
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def available() -> bool:

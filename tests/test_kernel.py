@@ -162,6 +162,34 @@ def test_library_is_built_once_into_the_cache_and_then_loaded(tmp_path):
     assert built[0].stat().st_mtime_ns == mtime                     # loaded, not rebuilt
 
 
+def test_a_library_others_could_have_written_is_not_loaded(tmp_path):
+    """A shared library is code: in a folder anyone can write, a file of the right name
+    (here a working copy, as a planted one would be) is left alone, and the kernel is built
+    in a private folder instead."""
+    shared = tmp_path / "shared"
+    code = """
+        import os, shutil, sys
+        from model import kernel
+        from model.cache import cache_dir
+        name = f"radau_kernel-{kernel._key()}.so"
+        planted = cache_dir() / name
+        planted.parent.mkdir(parents=True)
+        shutil.copy(sys.argv[1], planted)
+        os.chmod(planted.parent, 0o777)
+        lib = kernel.lib()
+        assert lib is not None and lib._name != str(planted), lib._name
+        assert any("another user could have written it" in e
+                   for e in kernel._state["build_errors"])
+        print("ok")
+    """
+    done = subprocess.run([sys.executable, "-c", textwrap.dedent(code), kernel.lib()._name],
+                          capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "CONEFMU_CACHE_DIR": str(shared),
+                               "CONEFMU_KERNEL": "", "TMPDIR": str(tmp_path)})
+    assert done.returncode == 0 and "ok" in done.stdout, done.stderr
+    assert not list(tmp_path.glob("conefmu-kernel-*"))       # the private folder is gone
+
+
 def test_without_a_compiler_radau13_runs_its_numpy_code(tmp_path):
     code = """
         import warnings
