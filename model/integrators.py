@@ -13,7 +13,9 @@ where the caller wants output, so results do not depend on the output grid.
   same step control, Jacobian and batched stages. At the accuracy the strains and the force
   need, the high modes are resolved with steps of the order of their period, where the
   order pays: ~55 steps instead of ~330 for 1e-6 on the gauge strain at N = 20
-  (docs/performance.md).
+  (docs/performance.md). Their stage tables, Newton iteration, error estimate and end point
+  run in the compiled kernel of model/kernel.py where it could be built (the same iteration
+  as the numpy code here, which runs otherwise).
 * "RK45", "DOP853", "Radau", "BDF", "LSODA": scipy.integrate's solvers (the Jacobian is
   passed to the implicit ones), for comparison.
 """
