@@ -532,6 +532,15 @@ class RadauIIA(Radau5):
         cls._powers = np.arange(1, cls.stages + 1)[:, None]
         cls.exponent = -1.0 / (cls.stages + 1)
 
+    def step(self) -> Step:
+        if self.compiled and not kernel.available():
+            # A state saved where the kernel ran, restored where it cannot (another machine,
+            # CONEFMU_KERNEL=numpy): go on with the numpy code; its Jacobian and
+            # factorisations have another form, so they are made again.
+            self.compiled = False
+            self.J = self.LU = None
+        return super().step()
+
     def _attempt(self, h, extrapolate):
         if not self.compiled:
             return super()._attempt(h, extrapolate)

@@ -136,6 +136,23 @@ def test_saved_state_repeats_the_compiled_run_to_the_last_bit():
     assert np.array_equal(first.b, again.b) and first.F == again.F
 
 
+def test_a_state_saved_with_the_kernel_goes_on_without_it(monkeypatch):
+    """get_state where the kernel ran, set_state where it cannot (another machine, or
+    CONEFMU_KERNEL=numpy): the run goes on in numpy, within the tolerance of the run that
+    kept the kernel."""
+    cone = model.Cone.case2(12.0)
+    solver = model.Solver(cone, 20, method="radau13", rtol=1e-8)
+    solver.advance_to(0.3 * cone.T_sc)
+    state = solver.get_state()
+    with_kernel = solver.advance_to(0.8 * cone.T_sc)
+    monkeypatch.setattr(kernel, "available", lambda: False)
+    solver.set_state(state)
+    without = solver.advance_to(0.8 * cone.T_sc)
+    assert not solver.stepper.compiled
+    assert abs(without.F - with_kernel.F) <= 1e-6 * abs(with_kernel.F)
+    assert np.abs(without.b - with_kernel.b).max() <= 1e-6 * np.abs(with_kernel.b).max()
+
+
 def _python(code, env):
     return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True,
                           text=True, env={**os.environ, **env}, timeout=300)
