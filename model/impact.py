@@ -198,6 +198,11 @@ class ImpactSystem:
             self._kernel_end = (float(a[-1]), st)
         return self._kernel_stage
 
+    def forget_kernel_tables(self):
+        """Drop what stage_tables remembered (the stepper no longer runs the kernel)."""
+        self._kernel_stage_key = self._kernel_end = None
+        self._last_kin = None
+
     def rhs_many(self, a: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """dy/da at several (a_i, y_i) at once (Radau's three stages)."""
         self.nfev += len(a)

@@ -539,6 +539,7 @@ class RadauIIA(Radau5):
             # factorisations have another form, so they are made again.
             self.compiled = False
             self.J = self.LU = None
+            self.sys.forget_kernel_tables()
         return super().step()
 
     def _attempt(self, h, extrapolate):

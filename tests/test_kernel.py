@@ -146,7 +146,9 @@ def test_a_state_saved_with_the_kernel_goes_on_without_it(monkeypatch):
     state = solver.get_state()
     with_kernel = solver.advance_to(0.8 * cone.T_sc)
     monkeypatch.setattr(kernel, "available", lambda: False)
+    monkeypatch.setattr(kernel, "lib", lambda: None)          # nothing may call the kernel
     solver.set_state(state)
+    solver.system._kernel_end = (solver.stepper.a, solver.system._kernel_end[1])   # worst case
     without = solver.advance_to(0.8 * cone.T_sc)
     assert not solver.stepper.compiled
     assert abs(without.F - with_kernel.F) <= 1e-6 * abs(with_kernel.F)
