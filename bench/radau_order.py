@@ -167,8 +167,8 @@ def cost_split(cone, N, repeats=10):
             cum("stage_tables", "kernel.py"),
         "Newton iterations and error estimate (C: radau_attempt)": cum("attempt"),
         "factorisations (C: four N x N, with the rank-one update)": cum("factor"),
-        "Jacobian parts (numpy)": cum("jacobian_parts"),
-        "end-point slope (rhs at a1, y1; C for M^-1)": cum("rhs"),
+        "Jacobian parts (read off the end point's C values)": cum("jacobian_parts"),
+        "end-point slope (rhs at a1, y1; C: kinematics, slope, Jacobian parts)": cum("rhs"),
     }
     parts["the rest (step control, dense output, solver's checks)"] = \
         total - sum(parts.values())

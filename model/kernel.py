@@ -5,7 +5,7 @@ compiler ($CC, else cc, gcc or clang) into the table cache directory (model.cach
 name holding the hash of the source and of the compiler flags, and loaded with ctypes; every
 later process, FMU instances included, loads the same file. Without a compiler, or with
 CONEFMU_KERNEL=numpy, `lib()` returns None and RadauIIA runs its numpy code, which does the
-same iteration (to rounding) at about twice the cost per step (docs/radau_order.md).
+same iteration (to rounding) at about three times the cost per step (docs/radau_order.md).
 
 Why not numba: an FMU unpacks its resources to a new folder each time, and numba keys its
 on-disk cache by the source path, so every FMU instance would compile again (seconds); it
@@ -153,7 +153,7 @@ def lib():
                                + "; ".join(_state.get("build_errors", ["no C compiler"])))
         if cdll is None and _compilers():
             warnings.warn("conefmu: the compiled Radau kernel could not be built; radau13 "
-                          "runs its numpy code (about half the speed): "
+                          "runs its numpy code (about 3x the CPU per step): "
                           + "; ".join(_state.get("build_errors", []))[:500],
                           RuntimeWarning, stacklevel=2)
         _state["lib"] = cdll
@@ -272,7 +272,7 @@ def solve(it: IterationMatrices, k: int, r) -> np.ndarray:
 class StageTables(_Packed):
     """Q, Q', f, L (Cholesky factor of M = I + gamma S) and S at the stages of one step."""
 
-    NAMES = ("Q", "dQ", "f", "L", "S")
+    NAMES = ("Q", "dQ", "f", "S", "L")          # the order stage_tables writes them in
 
     def __init__(self, s, N):
         super().__init__([("Q", float, (s, N)), ("dQ", float, (s, N)), ("f", float, (s, N)),
@@ -306,7 +306,7 @@ def stage_tables(hydro: HydroArrays, gamma: float, a) -> StageTables:
     st = StageTables(len(a), hydro.N)
     info = lib().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
                               *hydro.tables, float(gamma),
-                              *st.addresses(("Q", "dQ", "f", "S", "L")))
+                              *st.addresses(st.NAMES))
     if info:
         raise ArithmeticError("added-mass matrix I + gamma S is not positive definite")
     return st
@@ -347,7 +347,7 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
         s, N, method.m, float(h), float(h_prev), method.address, hydro.Kalpha, float(gamma),
         _checked(y, (n,)), _checked(f0, (n,)), zp, *it.args(), float(rtol),
         float(atol_blocks[0]), float(atol_blocks[1]), float(tol), int(maxiter),
-        *st.addresses(st.NAMES[:4]), _addr(Z), _addr(vec), _addr(out))
+        *st.addresses(("Q", "dQ", "f", "L")), _addr(Z), _addr(vec), _addr(out))
     if status == -2:
         raise MemoryError("Radau kernel: out of memory")
     rate = None if not np.isfinite(out[1]) else float(out[1])
@@ -362,7 +362,7 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y) -> np.ndarray:
     end_point: ImpactSystem.kinematics, rhs and jacobian_parts there."""
     N, s = st.N, st.s
     out = np.empty(8 * N + 2 + N * N)
-    Q, dQ, f, L, S = st.addresses(st.NAMES)
+    Q, dQ, f, S, L = st.addresses(st.NAMES)
     row, mat = 8 * N * (s - 1), 8 * N * N * (s - 1)           # bytes to the last stage
     lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
                     float(gamma), _checked(y, (2 * N,)), _addr(out))

@@ -127,6 +127,34 @@ static void solve_iter(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
     for (int j = 0; j < n; j++) x[j] -= c * w[j];
 }
 
+/* x = (L L^T)^-1 x in place, L lower (row-major): the solves with M = I + gamma S. */
+static void chol_solve(int N, const double *L, double *x)
+{
+    for (int r = 0; r < N; r++) {
+        double acc = x[r];
+        for (int c = 0; c < r; c++) acc -= L[r * N + c] * x[c];
+        x[r] = acc / L[r * N + r];
+    }
+    for (int r = N - 1; r >= 0; r--) {
+        double acc = x[r];
+        for (int c = r + 1; c < N; c++) acc -= L[c * N + r] * x[c];
+        x[r] = acc / L[r * N + r];
+    }
+}
+
+/* x = Re (s_k I - J)^-1 r for a real r of length 2N; returns -1 out of memory. */
+static int solve_real(const Iter *it, int k, const double *r, double *x)
+{
+    int n = 2 * it->N;
+    cplx *buf = calloc((size_t)(2 * n + it->N), sizeof(cplx));
+    if (!buf) return -1;
+    for (int j = 0; j < n; j++) buf[j] = r[j];
+    solve_iter(it, k, buf, buf + n, buf + 2 * n);
+    for (int j = 0; j < n; j++) x[j] = creal(buf[n + j]);
+    free(buf);
+    return 0;
+}
+
 /* Factorise the K iteration matrices for s_k = sv[k]. u, g: 2N. Outputs LU, piv, w, den.
    Returns 0, or 1 + k for a singular matrix k. */
 int radau_factor(int N, int K, const cplx *sv, double adot, const double *M0,
@@ -160,23 +188,16 @@ int radau_solve(int N, int K, int k, const cplx *sv, double adot, const double *
                 const double *g, const cplx *LU, const int *piv, const cplx *w,
                 const cplx *den, const double *r, double *x)
 {
-    int n = 2 * N;
     if (k < 0 || k >= K) return 1;
-    cplx *buf = malloc(sizeof(cplx) * (size_t)(2 * n + N));
-    if (!buf) return -1;
     Iter it = {N, K, LU, piv, sv, w, den, M0, g, adot};
-    for (int j = 0; j < n; j++) buf[j] = r[j];
-    solve_iter(&it, k, buf, buf + n, buf + 2 * n);
-    for (int j = 0; j < n; j++) x[j] = creal(buf[n + j]);
-    free(buf);
-    return 0;
+    return solve_real(&it, k, r, x);
 }
 
 /* dy/da at the s stages (ImpactSystem.rhs_many): returns 1 if a stage lies where a' <= 0 or
    anything is not finite (the Newton iteration then fails and the step is retried). */
 static int stage_rhs(int s, int N, const double *L, const double *Q, const double *dQ,
                      const double *f, const double *Kalpha, double gamma, const double *y,
-                     const double *Z, double *F, double *Y, double *tmp)
+                     const double *Z, double *F, double *Y)
 {
     int n = 2 * N;
     for (int i = 0; i < s; i++) {
@@ -186,16 +207,8 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
         const double *fi = f + (size_t)i * N, *Qi = Q + (size_t)i * N, *dQi = dQ + (size_t)i * N;
         const double *Li = L + (size_t)i * N * N;
         double *Fi = F + (size_t)i * n;
-        for (int r = 0; r < N; r++) {                      /* db/dt = M^-1 (q - gamma f) */
-            double acc = q[r] - gamma * fi[r];
-            for (int c = 0; c < r; c++) acc -= Li[r * N + c] * tmp[c];
-            tmp[r] = acc / Li[r * N + r];
-        }
-        for (int r = N - 1; r >= 0; r--) {
-            double acc = tmp[r];
-            for (int c = r + 1; c < N; c++) acc -= Li[c * N + r] * Fi[c];
-            Fi[r] = acc / Li[r * N + r];
-        }
+        for (int r = 0; r < N; r++) Fi[r] = q[r] - gamma * fi[r];
+        chol_solve(N, Li, Fi);                              /* db/dt = M^-1 (q - gamma f) */
         double num = 1.0, den = PI_4;
         for (int r = 0; r < N; r++) {
             num -= Qi[r] * Fi[r];
@@ -227,11 +240,11 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
                  const cplx *den, const double *scale, double tol, int maxiter, double *out)
 {
     int n = 2 * N, K = m + 1;
-    size_t nd = (size_t)s * n + 2 * (size_t)n + n, nc = (size_t)K * n * 3 + N;
+    size_t nd = (size_t)s * n + n, nc = (size_t)K * n * 3 + N;
     double *dbuf = malloc(sizeof(double) * nd);
     cplx *cbuf = malloc(sizeof(cplx) * nc);
     if (!dbuf || !cbuf) { free(dbuf); free(cbuf); return -2; }
-    double *F = dbuf, *Y = F + (size_t)s * n, *wr = Y + n, *tmpd = wr + n;
+    double *F = dbuf, *Y = F + (size_t)s * n;
     cplx *W = cbuf, *R = W + (size_t)K * n, *D = R + (size_t)K * n, *tmpc = D + (size_t)K * n;
     Iter it = {N, K, LU, piv, sv, w, den, M0, g, adot};
     /* W[0] the real coordinates (imaginary part 0), W[1..m] the complex ones */
@@ -248,10 +261,9 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
         }
     double dW_old = -1.0, rate = NAN;
     int status = 0, done = 0, nfev = 0;
-    (void)wr;
     for (int iter = 0; iter < maxiter; iter++) {
         nfev += s;
-        if (stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y, tmpd)) {
+        if (stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y)) {
             status = -1;
             break;
         }
@@ -311,7 +323,7 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
    hydro.Hydro.at_many gives, and L where ImpactSystem._tables_at takes M^-1): Chebyshev panels of degree `order` for (Q, Q')
    (coef_QdQ: P x (order+1) x 2N, interleaved) and Q (coef_Q: P x (order+1) x N), and S, f
    as their values at the panel breaks plus a G-point Gauss rule from the break to a. */
-static int tables_at(int s, int N, int P, int order, int G, const double *a, const double *breaks,
+int stage_tables(int s, int N, int P, int order, int G, const double *a, const double *breaks,
                  const double *coef_QdQ, const double *coef_Q, const double *S_breaks,
                  const double *f_breaks, const double *gs, const double *gw, double gamma,
                  double *Q, double *dQ, double *f, double *S, double *L)
@@ -413,18 +425,9 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     const double *b = y, *q = y + N;
     double *bdot = out, *MQ = out + N, *slope = out + 2 * N + 2, *u = slope + 2 * N;
     double *g = u + 2 * N, *M = g + 2 * N;
-    for (int r = 0; r < N; r++) {
-        double acc = q[r] - gamma * f[r], acc2 = Q[r];
-        for (int c = 0; c < r; c++) { acc -= L[r * N + c] * bdot[c]; acc2 -= L[r * N + c] * MQ[c]; }
-        bdot[r] = acc / L[r * N + r];
-        MQ[r] = acc2 / L[r * N + r];
-    }
-    for (int r = N - 1; r >= 0; r--) {
-        double acc = bdot[r], acc2 = MQ[r];
-        for (int c = r + 1; c < N; c++) { acc -= L[c * N + r] * bdot[c]; acc2 -= L[c * N + r] * MQ[c]; }
-        bdot[r] = acc / L[r * N + r];
-        MQ[r] = acc2 / L[r * N + r];
-    }
+    for (int r = 0; r < N; r++) { bdot[r] = q[r] - gamma * f[r]; MQ[r] = Q[r]; }
+    chol_solve(N, L, bdot);
+    chol_solve(N, L, MQ);
     double num = 1.0, den = PI_4;
     for (int r = 0; r < N; r++) { num -= Q[r] * bdot[r]; den += dQ[r] * b[r]; }
     out[2 * N] = num;
@@ -443,15 +446,6 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     for (int r = 0; r < N * N; r++) M[r] = gamma * S[r];
     for (int r = 0; r < N; r++) M[r * N + r] += 1.0;
     return 0;
-}
-
-int stage_tables(int s, int N, int P, int order, int G, const double *a, const double *breaks,
-                 const double *coef_QdQ, const double *coef_Q, const double *S_breaks,
-                 const double *f_breaks, const double *gs, const double *gw, double gamma,
-                 double *Q, double *dQ, double *f, double *S, double *L)
-{
-    return tables_at(s, N, P, order, G, a, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs,
-                     gw, gamma, Q, dQ, f, S, L);
 }
 
 /* The error scale of RadauIIA._scale: per block (b, then q), max(atol, rtol * largest entry
@@ -524,18 +518,18 @@ int radau_attempt(int s, int N, int m, double h, double h_prev, const void *cons
         for (int i = 0; i < s; i++) acc += Z[(size_t)i * n + j] * ew[i];
         ZE[j] = acc / h;
     }
-    cplx *buf = malloc(sizeof(cplx) * (size_t)(2 * n + N));
-    if (!buf) return -2;
     Iter it = {N, m + 1, LU, piv, sv, w, den, M0, g, adot};
-    for (int j = 0; j < n; j++) buf[j] = f0[j] + ZE[j];
-    solve_iter(&it, 0, buf, buf + n, buf + 2 * n);
+    double *err0 = y1;                        /* y1 is no longer needed: f0 + Z^T e / h */
+    for (int j = 0; j < n; j++) err0[j] = f0[j] + ZE[j];
+    double *filtered = malloc(sizeof(double) * (size_t)n);
+    if (!filtered || solve_real(&it, 0, err0, filtered)) { free(filtered); return -2; }
     double sum = 0.0;
     for (int j = 0; j < n; j++) {
-        err[j] = creal(buf[n + j]);
+        err[j] = filtered[j];
         double e = err[j] / scale[j];
         sum += e * e;
     }
-    free(buf);
+    free(filtered);
     out[3] = sqrt(sum / n);
     return 1;
 }
