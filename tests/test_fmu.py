@@ -242,6 +242,35 @@ def test_simulate_fmu_equals_model(unzipped20, divisions):
     assert set(np.unique(r["stage"])) == {1, 2}          # both stages are covered
 
 
+@pytest.mark.parametrize("case", ["case1", "case2_V12", "aluminium_8deg"])
+def test_fmu_reproduces_the_reference_csv(unzipped20, fmu20, case):
+    """Every output of the FMU along the grid of a committed reference trajectory
+    (tests/reference/, written at a validated commit) to 1e-7 of each signal's largest
+    value (tests/test_reference.py says why): a change of the physics moves the library and
+    the FMU together and passes test_simulate_fmu_equals_model, but fails here."""
+    sys.path.insert(0, str(HERE / "reference"))
+    import make_reference as ref
+    cone, want = ref.cone_of(case), ref.load(case)
+    params = {k: getattr(cone, k) for k in ("h", "beta", "V", "R", "E", "rho_s", "nu", "rho")}
+    run = Run(unzipped20, fmu20, name=f"ref_{case}", params=params)
+    try:
+        got, times = run.advance(want["t"])
+    finally:
+        run.free()
+    np.testing.assert_allclose(times, want["t"][1:], rtol=0, atol=1e-15)
+    names = {"stage": "stage", "a": "a", "adot": "adot", "F": "F", "w_max": "w_max"}
+    names.update({f"b[{n}]": f"b{n}" for n in range(1, 21)})
+    names.update({f"gauge{k}.{q}": f"gauge{k}.{q}" for k in range(1, 5)
+                  for q in ("w",) + tuple(f"eps_{s}" for s in STRAINS)})
+    bad = []
+    for out, col in names.items():
+        ref_values = want[col][1:]
+        err = np.abs(np.asarray(got[out], float) - ref_values).max()
+        if not err <= 1e-7 * np.abs(ref_values).max():
+            bad.append(f"{out}: {err:.3g} of {np.abs(ref_values).max():.3g}")
+    assert bad == []
+
+
 _LIBCOSIM_CHILD = r"""
 import json, sys
 from libcosimpy.CosimEnums import CosimVariableType
