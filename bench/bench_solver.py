@@ -46,7 +46,7 @@ def half_decades(lo_exp: float, hi_exp: float):
 # the default (Radau IIA order 13), the order-5 radau it replaced, and scipy's methods
 # The default (radau13) runs an rtol looser than its max_rtol at max_rtol: ladder from there.
 LADDERS = {model.DEFAULT_METHOD: [r for r in half_decades(2, 11)
-                                  if r <= model.integrators.max_rtol(model.DEFAULT_METHOD)],
+                                  if r <= model.integrate.max_rtol(model.DEFAULT_METHOD)],
            "radau": half_decades(2, 11),
            **{m: half_decades(2, 11) for m in SCIPY}}
 

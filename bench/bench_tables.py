@@ -3,7 +3,7 @@
     N = 20 cold build <= 1 s,   N = 20 cached load <= 20 ms,   N = 100 cold build <= 30 s.
 
 "Cold" means no table on disk and none in memory: every cold run gets a fresh, empty
-CONEFMU_CACHE_DIR and the in-memory lru caches of model.tables are cleared. "Cached load" is
+CONEFMU_CACHE_DIR and the in-memory lru caches of model.core.tables are cleared. "Cached load" is
 get_tables() reading the .npz files written by a cold build, (a) in this process after clearing
 the lru caches and (b) in a fresh Python process, where the import of model (numpy, scipy) is
 timed separately, since it is paid once per process whatever the cache holds.
@@ -31,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import model  # noqa: E402
-from model import tables as _tables_module  # noqa: E402
+from model.core import tables as _tables_module  # noqa: E402
 
 GOALS = {"cold20": 1.0, "load20": 0.020, "cold100": 30.0}
 

@@ -19,7 +19,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
-from conefmu import fmi, fmi_testing  # noqa: E402
+from conefmu import fmi  # noqa: E402
+from conefmu.fmi import testing as fmi_testing  # noqa: E402
 
 
 def main():

@@ -30,6 +30,7 @@ Run:  python bench/radau_order.py [--out docs/radau_order.md]
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import platform
 import sys
@@ -46,13 +47,14 @@ import numpy as np  # noqa: E402
 import work_precision as wp  # noqa: E402
 
 import model  # noqa: E402
-from model import integrators, kernel  # noqa: E402
+from model.integrate import METHODS, kernel  # noqa: E402
+from model.integrate.radau import RadauIIA, radau_iia_coefficients  # noqa: E402
 
 
 def fixed_step(cls):
-    """`cls` at a constant step `da`: every converged step is accepted (its error estimate is
-    reported as 0); the Newton iteration converges to the usual tolerance, with the compiled
-    kernel as with the numpy code."""
+    """`cls` (RadauIIA) at a constant step `da`: every converged step is accepted (its error
+    estimate is reported as 0); the Newton iteration converges to the usual tolerance, with
+    the compiled kernel as with the numpy code."""
 
     class FixedStep(cls):
         da = 1e-2
@@ -62,15 +64,15 @@ def fixed_step(cls):
             return super().step()
 
         def _attempt(self, h, extrapolate):
-            ok, Z, rate, err, err_norm, ZE, scale = super()._attempt(h, extrapolate)
-            return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale
+            ok, Z, rate, err, err_norm, ZE, scale, n_iter, nfev = super()._attempt(h, extrapolate)
+            return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale, n_iter, nfev
     return FixedStep
 
 
 def oscillation_error(stages: int, theta: float) -> float:
     """|R(i theta) - exp(i theta)| for Radau IIA with `stages` stages: the error of one step
     on y' = i omega y with omega h = theta (R(z) = 1 + z b^T (I - z A)^-1 1)."""
-    A = integrators.radau_iia_coefficients(stages)["A"]
+    A = radau_iia_coefficients(stages)["A"]
     z = 1j * theta
     R = 1 + z * A[-1] @ np.linalg.solve(np.eye(stages) - z * A, np.ones(stages))
     return float(abs(R - np.exp(z)))
@@ -123,8 +125,8 @@ def _profile(cone, N, repeats):
 
     def cum(name, module=""):
         """Cumulative time of the functions called `name` (in files ending with `module`):
-        ImpactSystem.stage_tables and kernel.stage_tables share a name, and one calls the
-        other."""
+        CompiledBackend.stage_tables and kernel.stage_tables share a name, and one calls
+        the other."""
         return sum(v[3] for k, v in stats.items()
                    if k[2] == name and k[0].endswith(module)) / repeats
     return s, sum(v[2] for v in stats.values()) / repeats, cum
@@ -134,7 +136,7 @@ def cost_split(cone, N, repeats=10):
     """(e): CPU per radau13 run (rtol 1e-8) with the compiled kernel and with its numpy
     code, and the compiled run split by what the profiler sees."""
     rows, runs = [], {}
-    for label, compiled in (("compiled kernel (model/kernel.py)", True),
+    for label, compiled in (("compiled kernel (model/integrate/kernel.py)", True),
                             ("numpy code (CONEFMU_KERNEL=numpy)", False)):
         saved = kernel.available
         if not compiled:
@@ -167,8 +169,8 @@ def cost_split(cone, N, repeats=10):
             cum("stage_tables", "kernel.py"),
         "Newton iterations and error estimate (C: radau_attempt)": cum("attempt"),
         "factorisations (C: four N x N, with the rank-one update)": cum("factor"),
-        "Jacobian parts (read off the end point's C values)": cum("jacobian_parts"),
-        "end-point slope (rhs at a1, y1; C: kinematics, slope, Jacobian parts)": cum("rhs"),
+        "Jacobian parts (read off the end point's C values)": cum("jacobian", "radau.py"),
+        "end point (C: kinematics, slope, Jacobian parts)": cum("end_point", "radau.py"),
     }
     parts["the rest (step control, dense output, solver's checks)"] = \
         total - sum(parts.values())
@@ -193,8 +195,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", type=Path, help="also write the table as markdown to this file")
     args = ap.parse_args(argv)
-    fixed = {"radau": fixed_step(integrators.Radau5), "radau13": fixed_step(integrators.RadauIIA)}
-    integrators.METHODS.update({f"{m}-fixed": cls for m, cls in fixed.items()})
+    fixed_cls = fixed_step(RadauIIA)
+    METHODS.update({f"{m}-fixed": functools.partial(fixed_cls, **METHODS[m].keywords)
+                    for m in ("radau", "radau13")})
     cone = model.Cone.case2(12.0)
     N = 20
     model.get_tables(N, cone.nu)
@@ -218,8 +221,8 @@ def main(argv=None) -> int:
                      r.get("nfev", 0), cpu))
 
     for da in (1e-2, 5e-3, 2.5e-3, 1.25e-3):
-        for m, cls in fixed.items():
-            cls.da = da
+        for m in ("radau", "radau13"):
+            fixed_cls.da = da
             # rtol only sets the Newton tolerance here
             run(f"{m} fixed da={da:g}", f"{m}-fixed", {"rtol": 1e-10})
         run(f"paper-rk4 da={da:g}", "paper-rk4", {"da": da})
@@ -238,7 +241,7 @@ def main(argv=None) -> int:
         md.append(f"| {label} | {status} | {es:.2e} | {ei:.2e} | {ep:.2e} | {ef:.2e} | "
                   f"{steps} | {nfev} | {cpu:.3f} |")
     orders = []
-    for m in fixed:
+    for m in ("radau", "radau13"):
         runs = [r for r in rows if r[0].startswith(f"{m} fixed") and r[1] == "ok"]
         for (l0, _, e0, *_), (l1, _, e1, *_) in zip(runs, runs[1:], strict=False):
             orders.append(f"observed order of {m} on the strain, {l0.split()[-1]} -> "

@@ -18,7 +18,7 @@ Definitions
   deflection max_t max_x |w|; "strain" = max-norm error of the xx_outer strain history at the
   gauge x = 0.95 R relative to its peak; "force" = max-norm error of F(t) relative to its
   peak, samples between the two end-of-impact times t* left out and |dt*|/t* counted instead
-  (model.fidelity.errors); "all" = the largest of the three.
+  (model.analysis.fidelity.errors); "all" = the largest of the three.
 * CPU at error 1e-6: the cheapest CPU on a method's work-precision line (log-log
   interpolation between neighbouring runs of its ladder, loose to tight) whose error is
   <= 1e-6; a method whose line never reaches 1e-6 has none ("not reached"). Ratios are
@@ -51,10 +51,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import model                                                          # noqa: E402
-from model import fidelity as fid                                     # noqa: E402
-from model.simulate import Result, default_times                      # noqa: E402
-from model.sweep import sweep                                         # noqa: E402
-from model.wetdry import REGIME_THRESHOLDS                            # noqa: E402
+from model.analysis import fidelity as fid                                     # noqa: E402
+from model.results import Result, default_times                      # noqa: E402
+from model.analysis.sweep import sweep                                         # noqa: E402
+from model.core.wetdry import REGIME_THRESHOLDS                            # noqa: E402
 
 TARGET = 1e-6
 SCIPY = ("RK45", "DOP853", "Radau", "BDF", "LSODA")
@@ -154,7 +154,7 @@ def run_case(cone, n_modes, method="radau", options=None, model_name="shell", bu
             warnings.simplefilter("ignore")
             solver = model.Solver(cone, n_modes, method=method, model=model_name, **options)
             sizes = _guard(solver, budget, t0, record_steps)    # the budget, step by step
-            snaps = solver.sample(t_eval)
+            snaps = solver.states(t_eval)
             res = Result(cone, solver, np.asarray(t_eval), snaps)
             summ = fid.summarize(res, gauge * cone.R)
         if not all(np.all(np.isfinite(summ[k])) for k in ("F", "w_max", "strain")):
@@ -217,7 +217,7 @@ def job(spec: dict):
 
 def job_tables(n_modes: int) -> dict:
     """Cold build time of the tables for N modes (fresh cache dir, memory caches cleared)."""
-    from model import tables as tab
+    from model.core import tables as tab
     saved = os.environ.get("CONEFMU_CACHE_DIR")
     with tempfile.TemporaryDirectory(prefix="conefmu-wp-") as tmp:
         os.environ["CONEFMU_CACHE_DIR"] = tmp
@@ -390,7 +390,7 @@ def wp_jobs(cfg, cone, case, n_modes, budget, section="wp"):
         if m in RADAU_FAMILY:
             # radau13 runs an rtol looser than its max_rtol at max_rtol: no duplicate runs
             settings = [{"rtol": r} for r in sorted(radau, reverse=True)
-                        if r <= model.integrators.max_rtol(m)]
+                        if r <= model.integrate.max_rtol(m)]
         elif m == "paper-rk4":
             das = sorted({min(0.1, f * law) for f in factors} |
                          (set(cfg["rk4_extra"]) if (section == "wp" and n_modes == 20
@@ -1146,7 +1146,7 @@ def write_report(path, mode, cfg, budget, panels, cross, summary, extra, growth,
             f"{_fmt(r.get('deflection')) if r['status'] == 'ok' else r['status']} | "
             f"{_fmt(r.get('strain')) if r['status'] == 'ok' else r['status']} |")
 
-    add("\n## Fidelity plan (model.fidelity.plan)\n")
+    add("\n## Fidelity plan (model.analysis.fidelity.plan)\n")
     add("![fidelity](figures/fidelity.png)\n")
     nref = sum(s["ref_status"] == "ok" for s in proof)
     add(f"{len(proof)} scenes: steel, R = 1 m, beta x h/R x T_im/T_1^(w) = "

@@ -1,9 +1,13 @@
-"""Build dist/ConeFMU.fmu: the slave with N_max fixed, shipping `model/` and `conefmu/`
-as resources so the host needs only Python with numpy and scipy."""
+"""Build dist/ConeFMU.fmu: the slave with N_max fixed, shipping what it runs as resources:
+`model/` (with the Radau kernel compiled for this platform, so the FMU needs no compiler
+where this platform's library fits) and the slave with its FMI plumbing. The command line,
+the demo, this build script and the test helpers stay out."""
 
 from __future__ import annotations
 
+import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 from conefmu.fmi import build_fmu as _build
@@ -27,25 +31,41 @@ if "ConeFMU" in globals():
     # puts first keep sys.path from growing at each re-execution.
     ConeFMU = globals()["ConeFMU"]
 else:
-    from conefmu.slave import ConeFMUBase
+    from conefmu.slaves.cone import ConeFMUBase
 
     class ConeFMU(ConeFMUBase):
         n_max = {n_max}
 '''
 
+# What the FMU does not run (relative to the folder holding the packages).
+NOT_SHIPPED = ("conefmu/cli", "conefmu/build.py", "conefmu/fmi/testing.py")
 
-def build(dest="dist", n_max: int = 20) -> Path:
-    """Write <dest>/ConeFMU.fmu with outputs b[1]..b[n_max]; returns its path."""
+
+def build(dest="dist", n_max: int = 20, ship_kernel: bool = True) -> Path:
+    """Write <dest>/ConeFMU.fmu with outputs b[1]..b[n_max]; returns its path.
+
+    ship_kernel: compile radau13's C kernel for this platform into the FMU's model/ (a
+    warning, and an FMU that compiles or falls back to numpy on its host, if this machine
+    has no C compiler)."""
     import model
-    n_max = model.cone.check_positive_int("n_max", n_max, 1, model.N_MAX)
+    from model.core.checks import check_positive_int
+    from model.integrate import kernel
+    n_max = check_positive_int("n_max", n_max, 1, model.N_MAX)
     dest = Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="conefmu_build_") as tmp:
+        stage = Path(tmp) / "model"
+        shutil.copytree(Path(model.__file__).parent, stage,
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.so", "*.dll"))
+        if ship_kernel and kernel.build_library(stage / "integrate") is None:
+            warnings.warn("conefmu: the FMU is built without a compiled Radau kernel (no C "
+                          "compiler worked: " + "; ".join(kernel.build_errors())[:300] + ")",
+                          RuntimeWarning, stacklevel=2)
         # The script's name is the Python module the FMU imports (resources/slavemodule.txt),
         # and a host caches modules by name: FMUs of different N_max loaded in one process
         # would all get the class of the first one. The class name, hence the model
         # identifier and the file name ConeFMU.fmu, stays the same.
         script = Path(tmp) / f"ConeFMU_n{n_max}.py"
         script.write_text(_SCRIPT.format(n_max=n_max))
-        packages = [Path(model.__file__).parent, Path(__file__).parent]
-        return _build(script, dest, packages=packages)
+        return _build(script, dest, packages=[stage, Path(__file__).parent],
+                      exclude=NOT_SHIPPED)

@@ -1,19 +1,22 @@
 """conefmu's physics: water entry of an elastic conical shell (Wagner theory, normal modes).
 
-No FMI and no file output in here; see conefmu/ for the FMU and the command line.
+Layers, each importing only from those before it (tests/test_architecture.py checks it):
+core (inputs, tables) -> dynamics (the equations of the two stages and the loads) ->
+integrate (the steppers) -> solver -> results -> analysis (fidelity plan, references,
+sweeps). No FMI and no file output in here; see conefmu/ for the FMU and the command line.
 """
 
 from ._version import __version__
-from .cone import Cone
-from .tables import Tables, get_tables, N_MAX
-from .wetdry import ModalBasis, frequencies, modal_basis, regime, time_ratio
-from .impact import WagnerBreakdown
+from .analysis.fidelity import Plan, plan, simulate
+from .analysis.reference import dynamic_amplification, quasi_static, rigid_cone
+from .analysis.sweep import Scene, sweep
+from .core.cone import Cone
+from .core.tables import N_MAX, Tables, get_tables
+from .core.wetdry import ModalBasis, frequencies, modal_basis, regime, time_ratio
+from .dynamics.wagner import WagnerBreakdown
+from .integrate import DEFAULT_METHOD, METHODS
+from .results import Result
 from .solver import Solver, SolverError
-from .integrators import METHODS, DEFAULT_METHOD
-from .simulate import Result, simulate
-from .reference import dynamic_amplification, quasi_static, rigid_cone
-from .fidelity import Plan, plan
-from .sweep import Scene, sweep
 
 __all__ = ["__version__", "Cone", "Tables", "get_tables", "N_MAX", "ModalBasis",
            "frequencies", "modal_basis", "regime", "time_ratio", "WagnerBreakdown", "Solver",

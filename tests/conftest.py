@@ -2,7 +2,7 @@
 
 import pytest
 
-from model.tables import clear_memory_cache
+from model.core.tables import clear_memory_cache
 
 
 @pytest.fixture(scope="module")

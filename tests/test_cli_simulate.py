@@ -10,7 +10,7 @@ import pytest
 
 import model
 from conefmu.cli import SUBCOMMANDS, main
-from conefmu.cli_simulate import GAUGE_STRAINS
+from conefmu.cli.simulate import GAUGE_STRAINS
 
 N_TIMES = 41
 N_MODES = 10

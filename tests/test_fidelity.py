@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import model
-from model import fidelity as fid
-from model.sweep import ProgressBar, Scene, run_scene, sweep
+from model.analysis import fidelity as fid
+from model.analysis.sweep import ProgressBar, Scene, run_scene, sweep
 
 MATERIALS = [dict(E=2.1e11, rho_s=7850.0), dict(E=7.0e10, rho_s=2700.0),
              dict(E=1.2e11, rho_s=2700.0)]
@@ -195,7 +195,7 @@ def test_estimate_is_cheap_and_consistent():
     assert est["omega"][0] / 8 == pytest.approx(model.time_ratio(cone), rel=1e-10)
     tables = model.get_tables(20)
     a = est["t"][:est["n_impact"]] / (math.pi / 4)
-    b_qs = model.reference.quasi_static_b(tables, cone.alpha, cone.gamma, cone.delta, a)
+    b_qs = model.dynamics.loads.quasi_static_b(tables, cone.alpha, cone.gamma, cone.delta, a)
     w = np.abs(b_qs @ tables.modes.psi(np.linspace(0, 1, 101))).max(axis=1)
     np.testing.assert_allclose(est["w_qs"][:est["n_impact"]], w, rtol=1e-8, atol=1e-12)
 

@@ -27,7 +27,8 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from conefmu import fmi, fmi_testing  # noqa: E402
+from conefmu import fmi  # noqa: E402
+from conefmu.fmi import testing as fmi_testing  # noqa: E402
 
 FATAL, DISCARD, ERROR = 4, 2, 3
 X0, K, M = 0.01, 100.0, 1.0
@@ -36,11 +37,12 @@ OMEGA = math.sqrt(K / M)
 
 @pytest.fixture(scope="session")
 def toy_fmu(tmp_path_factory):
-    """The toy FMU, shipping only conefmu/fmi.py (not the rest of the package)."""
+    """The toy FMU, shipping only conefmu/fmi/ (not the rest of the package)."""
     out = tmp_path_factory.mktemp("fmu")
     pkg = out / "stage" / "conefmu"
     pkg.mkdir(parents=True)
-    shutil.copy(REPO / "conefmu" / "fmi.py", pkg)
+    shutil.copytree(REPO / "conefmu" / "fmi", pkg / "fmi",
+                    ignore=shutil.ignore_patterns("__pycache__", "testing.py"))
     # a regular package, as the real build ships: an installed conefmu (a regular package)
     # would win over a namespace portion whatever the order of sys.path
     (pkg / "__init__.py").write_text('"""conefmu plumbing only (toy FMU)."""\n')
@@ -280,7 +282,7 @@ BAD_PARAMETER_CHILD = """
     import gc, json, sys
     sys.path[:0] = [sys.argv[3], sys.argv[4]]
     import fmpy
-    from conefmu.fmi_testing import open_slave, set_values
+    from conefmu.fmi.testing import open_slave, set_values
 
     fmu_path, unzip_dir, values = sys.argv[1], sys.argv[2], json.loads(sys.argv[5])
     report = {}
@@ -352,7 +354,7 @@ def test_corrupt_serialized_state_is_rejected_with_a_message(toy_fmu, toy_dir):
         import json, sys
         sys.path[:0] = [sys.argv[3], sys.argv[4]]
         import fmpy
-        from conefmu.fmi_testing import open_slave
+        from conefmu.fmi.testing import open_slave
         slave = open_slave(sys.argv[1], unzip_dir=sys.argv[2])
         slave.fmu.setupExperiment(startTime=0.0)
         slave.fmu.enterInitializationMode()
@@ -381,7 +383,7 @@ def test_fmu_is_self_contained(toy_fmu, tmp_path):
     env = {k: v for k, v in __import__("os").environ.items() if k != "PYTHONPATH"}
     rc, out, text = run_child(code, toy_fmu, cwd=tmp_path, env=env)
     assert rc == 0, text
-    assert out["fmi"].endswith("/resources/conefmu/fmi.py")
+    assert out["fmi"].endswith("/resources/conefmu/fmi/__init__.py")
     assert not out["fmi"].startswith(str(REPO))
 
 
@@ -392,7 +394,7 @@ def test_exit_hook_finds_the_loaded_pythonfmu_library(toy_fmu, toy_dir):
     slave = initialized(toy_fmu, toy_dir)
     libs = fmi.loaded_pythonfmu_libraries()
     assert str(Path(toy_dir, "binaries", "linux64", "ToyOscillator.so")) in libs
-    assert fmi._exit_hook_installed
+    assert fmi.exit_hook._exit_hook_installed
     slave.fmu.terminate()
     slave.fmu.freeInstance()
 

@@ -29,7 +29,7 @@ from fmpy.validation import validate_fmu
 
 import model
 from conefmu.build import build
-from conefmu.fmi_testing import open_slave, set_values
+from conefmu.fmi.testing import open_slave, set_values
 
 HERE = Path(__file__).resolve().parent
 RTOL = 1e-9
@@ -161,13 +161,44 @@ def test_validate_fmu(fmu20, fmu8):
     assert validate_fmu(str(fmu8)) == []
 
 
-def test_fmu_ships_the_kernel_source_of_the_package(unzipped20):
-    """The FMU's model/ carries radau_kernel.c, byte for byte the package's: its instances
-    then load the library compiled once per machine (model/kernel.py keys it by the source's
-    hash), instead of compiling in every unpacked copy."""
-    from model import kernel
-    shipped = Path(unzipped20) / "resources" / "model" / "radau_kernel.c"
+def test_fmu_ships_the_kernel_and_runs_it_without_a_compiler(fmu20, unzipped20, tmp_path):
+    """The FMU's model/ carries radau_kernel.c, byte for byte the package's, and the library
+    compiled from it for this platform (conefmu.build). An instance on a fresh table cache
+    with no C compiler reachable runs that library: its log says `kernel: shipped`, and
+    nothing is compiled into the cache. The CLI, the demo, the build script and the test
+    helpers are not shipped."""
+    from model.integrate import kernel
+    resources = Path(unzipped20) / "resources"
+    shipped = resources / "model" / "integrate" / "radau_kernel.c"
     assert shipped.read_bytes() == kernel.SOURCE.read_bytes()
+    assert (shipped.parent / kernel.library_name()).exists()
+    for left_out in ("conefmu/cli", "conefmu/build.py", "conefmu/fmi/testing.py"):
+        assert not (resources / left_out).exists(), left_out
+    assert (resources / "conefmu" / "slaves" / "cone.py").exists()
+    code = """
+import json, sys
+from conefmu.fmi.testing import open_slave
+slave = open_slave(sys.argv[1], unzip_dir=sys.argv[2])
+slave.fmu.setupExperiment(startTime=0.0)
+slave.fmu.enterInitializationMode()
+slave.fmu.exitInitializationMode()
+slave.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+print(json.dumps([r.message for r in slave.logs if r.message.startswith("kernel:")]))
+"""
+    bin_dir = tmp_path / "bin"                   # python, and no compiler, on PATH
+    bin_dir.mkdir()
+    (bin_dir / "python").symlink_to(sys.executable)
+    env = {"PATH": str(bin_dir), "CC": "/bin/false", "HOME": str(tmp_path),
+           "CONEFMU_CACHE_DIR": str(tmp_path / "cache"),
+           "PYTHONPATH": str(HERE.parent)}
+    proc = subprocess.run([sys.executable, "-c", code, str(fmu20),
+                           str(unzipped20)], capture_output=True, text=True, env=env,
+                          timeout=300, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(lines) == 1 and lines[0].startswith("kernel: shipped ("), lines
+    assert str(resources) in lines[0]
+    assert not list((tmp_path / "cache").rglob("radau_kernel-*"))
 
 
 def test_model_description(fmu20, fmu8):

@@ -1,12 +1,13 @@
-"""The compiled Radau kernel (model/kernel.py, model/radau_kernel.c) and its numpy fallback.
+"""The compiled Radau kernel (model/integrate/kernel.py, radau_kernel.c) and its numpy fallback.
 
 Each compiled piece is checked against an independent computation: the reduced N x N solve
 with Sherman-Morrison against a dense LU of the full 2N x 2N iteration matrix built from
-ImpactSystem.jacobian, the stage tables against hydro.at_many, the end point against the
-numpy kinematics. Whole runs with and without the kernel must take the same steps (the same
-iteration, so the same decisions) and agree to far below the tolerance. Building: the
-shared library lands in the table cache and is reused; without a compiler, or with a broken
-one, radau13 runs its numpy code with a warning; CONEFMU_KERNEL selects either."""
+ImpactSystem.jacobian, the stage tables against HydroTables.at, the end point against the
+numpy kinematics, the C Wagner condition against the Python one. Whole runs with and
+without the kernel must take the same steps (the same iteration, so the same decisions) and
+agree to far below the tolerance. Building: the shared library lands in the table cache and
+is reused; without a compiler, or with a broken one, radau13 runs its numpy code with a
+warning; CONEFMU_KERNEL selects either."""
 
 from __future__ import annotations
 
@@ -19,8 +20,9 @@ import numpy as np
 import pytest
 
 import model
-from model import integrators as I
-from model import kernel
+from model.dynamics.wagner import contact_speed
+from model.integrate import kernel
+from model.integrate.radau import NumpyBackend
 
 pytestmark = pytest.mark.skipif(not kernel.available(), reason="no C compiler on this machine")
 
@@ -32,6 +34,19 @@ def _mid_run_stepper(rtol=1e-8):
     return solver
 
 
+def test_the_c_wagner_condition_mirrors_the_python_one():
+    """(3.37) is written once in Python (dynamics/wagner.py contact_speed) and once in C (the
+    function the stage right-hand sides and the end point call): both on random states,
+    including the signs that make the Wagner condition fail."""
+    rng = np.random.default_rng(7)
+    b, bdot, Q, dQ = (rng.standard_normal((50, 20)) for _ in range(4))
+    num_c, den_c = kernel.wagner(b, bdot, Q, dQ)
+    num_p, den_p = contact_speed(b, bdot, Q, dQ)
+    np.testing.assert_allclose(num_c, num_p, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(den_c, den_p, rtol=1e-13, atol=1e-13)
+    assert (num_c < 0).any() and (den_c < 0).any()
+
+
 def test_reduced_solve_equals_a_dense_solve_of_the_full_iteration_matrix():
     solver = _mid_run_stepper()
     st, system = solver.stepper, solver.system
@@ -39,7 +54,7 @@ def test_reduced_solve_equals_a_dense_solve_of_the_full_iteration_matrix():
     J = system.jacobian(a, y)                        # the full 2N x 2N matrix, numpy path
     parts = system.jacobian_parts(a, y)
     h = 0.02
-    k = st._k
+    k = st.k
     sv = np.concatenate([[k["mu_real"] / h], k["mu_complex"] / h])
     it = kernel.factor(sv, *parts, system.K_alpha)
     rng = np.random.default_rng(3)
@@ -52,20 +67,20 @@ def test_reduced_solve_equals_a_dense_solve_of_the_full_iteration_matrix():
 
 
 def test_the_newton_iteration_matches_the_numpy_code_on_one_step():
-    """One attempt of a step (starting guess, Newton, error estimate) by both codes: the
+    """One attempt of a step (starting guess, Newton, error estimate) by both backends: the
     numpy one factorises s_k I - J as 2N x 2N complex matrices with LAPACK."""
     solver = _mid_run_stepper()
     st = solver.stepper
+    assert st.backend.name == "compiled"
     h = st.h
     st.J = st._jacobian(st.a, st.y)
     st._factor(h)
-    ok_c, Z_c, _, err_c, norm_c, ZE_c, scale_c = st._attempt(h, True)
-    iters_c = st._n_iter
-    st.compiled = False
+    ok_c, Z_c, _, err_c, norm_c, ZE_c, scale_c, iters_c, _ = st._attempt(h, True)
+    st.backend = NumpyBackend(solver.system, st.k)
     st.J = st._jacobian(st.a, st.y)
     st._factor(h)
-    ok_n, Z_n, _, err_n, norm_n, ZE_n, scale_n = st._attempt(h, True)
-    assert ok_c and ok_n and st._n_iter == iters_c
+    ok_n, Z_n, _, err_n, norm_n, ZE_n, scale_n, iters_n, _ = st._attempt(h, True)
+    assert ok_c and ok_n and iters_n == iters_c
     assert np.abs(Z_c - Z_n).max() <= 1e-9 * np.abs(Z_n).max()
     np.testing.assert_allclose(scale_c, scale_n, rtol=1e-12)
     assert abs(norm_c - norm_n) <= 1e-6 * norm_n
@@ -76,7 +91,7 @@ def test_stage_tables_equal_the_hydrodynamic_tables():
     hydro, K_alpha = tables.hydro, np.ascontiguousarray(tables.K(0.05) / 0.02)
     a = np.array([0.0, 1e-9, 0.003, 0.2, 0.5, 0.77, 1.0])
     st = kernel.stage_tables(kernel.HydroArrays(hydro, K_alpha), 0.7, a)
-    Q, dQ, S, f = hydro.at_many(a)
+    Q, dQ, S, f = hydro.at(a)
     for name, ref in (("Q", Q), ("dQ", dQ), ("S", S), ("f", f)):
         assert np.abs(st.view(name) - ref).max() <= 1e-14 * np.abs(ref).max(), name
     L = st.view("L")
@@ -88,21 +103,19 @@ def test_stage_tables_equal_the_hydrodynamic_tables():
 def test_end_point_kinematics_slope_and_jacobian_equal_the_numpy_ones():
     solver = _mid_run_stepper()
     system, st = solver.system, solver.stepper
+    backend = st.backend
+    backend.stage_tables(st.a + st.h * st.nodes)
     a1 = float(st.a + st.h * st.nodes[-1])
-    system.stage_tables(st.a + st.h * st.nodes)
     y = st.y + 1e-3 * np.random.default_rng(1).standard_normal(len(st.y)) * np.abs(st.y).max()
-    values = {}
-    for mode in ("c", "numpy"):
-        system._last_kin = None
-        if mode == "numpy":
-            system._kernel_end = None
-        k = system.kinematics(a1, y, check=False)
-        assert (k.compiled is not None) == (mode == "c")
-        values[mode] = (k.bdot, k.num, k.den, system.rhs(a1, y), *system.jacobian_parts(a1, y))
-    for name, c, n in zip(("bdot", "num", "den", "slope", "adot", "M0", "u", "g"),
-                          values["c"], values["numpy"], strict=True):
-        c, n = np.asarray(c), np.asarray(n)
-        assert np.abs(c - n).max() <= 1e-12 * max(np.abs(n).max(), 1e-300), name
+    c, n = backend.end_point(a1, y), system.point(a1, y)
+    assert c.parts is not None and n.parts is None            # the C values, the numpy ones
+    for name in ("t", "num", "den", "slope"):
+        x, ref = np.asarray(getattr(c, name)), np.asarray(getattr(n, name))
+        assert np.abs(x - ref).max() <= 1e-12 * max(np.abs(ref).max(), 1e-300), name
+    for name, x, ref in zip(("adot", "M0", "u", "g"), c.parts, system.jacobian_parts(a1, y),
+                            strict=True):
+        x, ref = np.asarray(x), np.asarray(ref)
+        assert np.abs(x - ref).max() <= 1e-12 * max(np.abs(ref).max(), 1e-300), name
 
 
 @pytest.mark.parametrize("rtol", [1e-6, 1e-9])
@@ -110,15 +123,15 @@ def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
     cone = model.Cone.case2(12.0)
     t = np.linspace(0.0, 2.5 * cone.T_sc, 120)
     runs = {}
-    for mode in ("c", "numpy"):
+    for mode in ("compiled", "numpy"):
         if mode == "numpy":
             monkeypatch.setattr(kernel, "available", lambda: False)
         solver = model.Solver(cone, 20, method="radau13", rtol=rtol)
-        assert solver.stepper.compiled == (mode == "c")
+        assert solver.stepper.backend.name == mode
         snaps = solver.sample(t)
         runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),
                       np.array([s.b for s in snaps]))
-    (n_c, f_c, F_c, b_c), (n_n, f_n, F_n, b_n) = runs["c"], runs["numpy"]
+    (n_c, f_c, F_c, b_c), (n_n, f_n, F_n, b_n) = runs["compiled"], runs["numpy"]
     assert (n_c, f_c) == (n_n, f_n)
     assert np.abs(F_c - F_n).max() <= 1e-9 * np.abs(F_n).max()
     assert np.abs(b_c - b_n).max() <= 1e-9 * np.abs(b_n).max()
@@ -127,7 +140,7 @@ def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
 def test_saved_state_repeats_the_compiled_run_to_the_last_bit():
     cone = model.Cone.case2(12.0)
     solver = model.Solver(cone, 20, method="radau13", rtol=1e-8)
-    assert solver.stepper.compiled
+    assert solver.stepper.backend.name == "compiled"
     solver.advance_to(0.3 * cone.T_sc)
     state = solver.get_state()
     first = solver.advance_to(0.8 * cone.T_sc)
@@ -137,9 +150,9 @@ def test_saved_state_repeats_the_compiled_run_to_the_last_bit():
 
 
 def test_a_state_saved_with_the_kernel_goes_on_without_it(monkeypatch):
-    """get_state where the kernel ran, set_state where it cannot (another machine, or
-    CONEFMU_KERNEL=numpy): the run goes on in numpy, within the tolerance of the run that
-    kept the kernel."""
+    """get_state where the kernel ran, set_state where it cannot (a new solver on another
+    machine, or with CONEFMU_KERNEL=numpy): the run goes on in numpy, within the tolerance of
+    the run that kept the kernel; and a numpy state goes on with the kernel."""
     cone = model.Cone.case2(12.0)
     solver = model.Solver(cone, 20, method="radau13", rtol=1e-8)
     solver.advance_to(0.3 * cone.T_sc)
@@ -147,12 +160,19 @@ def test_a_state_saved_with_the_kernel_goes_on_without_it(monkeypatch):
     with_kernel = solver.advance_to(0.8 * cone.T_sc)
     monkeypatch.setattr(kernel, "available", lambda: False)
     monkeypatch.setattr(kernel, "lib", lambda: None)          # nothing may call the kernel
-    solver.set_state(state)
-    solver.system._kernel_end = (solver.stepper.a, solver.system._kernel_end[1])   # worst case
-    without = solver.advance_to(0.8 * cone.T_sc)
-    assert not solver.stepper.compiled
+    elsewhere = model.Solver(cone, 20, method="radau13", rtol=1e-8)
+    elsewhere.set_state(state)
+    without = elsewhere.advance_to(0.8 * cone.T_sc)
+    assert elsewhere.stepper.backend.name == "numpy"
     assert abs(without.F - with_kernel.F) <= 1e-6 * abs(with_kernel.F)
     assert np.abs(without.b - with_kernel.b).max() <= 1e-6 * np.abs(with_kernel.b).max()
+    numpy_state = elsewhere.get_state()
+    monkeypatch.undo()
+    back = model.Solver(cone, 20, method="radau13", rtol=1e-8)
+    back.set_state(numpy_state)
+    again = back.advance_to(1.2 * cone.T_sc)
+    assert back.stepper.backend.name == "compiled" and back.status == "running"
+    assert again.stage == 2 and np.isfinite(again.F)
 
 
 def _python(code, env):
@@ -162,12 +182,12 @@ def _python(code, env):
 
 def test_library_is_built_once_into_the_cache_and_then_loaded(tmp_path):
     code = """
-        from model import kernel, integrators
+        from model.integrate import kernel
         import model, warnings
         warnings.simplefilter("error")
         assert kernel.available()
         s = model.Solver(model.Cone.case2(12.0), 8, method="radau13")
-        assert s.stepper.compiled
+        assert s.stepper.backend.name == "compiled"
         print(sorted(p.name for p in kernel.cache_dir().iterdir() if p.suffix == ".so"))
     """
     env = {"CONEFMU_CACHE_DIR": str(tmp_path), "CONEFMU_KERNEL": ""}
@@ -188,9 +208,9 @@ def test_a_library_others_could_have_written_is_not_loaded(tmp_path):
     shared = tmp_path / "shared"
     code = """
         import os, shutil, sys
-        from model import kernel
-        from model.cache import cache_dir
-        name = f"radau_kernel-{kernel._key()}.so"
+        from model.integrate import kernel
+        from model.core.cache import cache_dir
+        name = kernel.library_name()
         planted = cache_dir() / name
         planted.parent.mkdir(parents=True)
         shutil.copy(sys.argv[1], planted)
@@ -198,7 +218,7 @@ def test_a_library_others_could_have_written_is_not_loaded(tmp_path):
         lib = kernel.lib()
         assert lib is not None and lib._name != str(planted), lib._name
         assert any("another user could have written it" in e
-                   for e in kernel._state["build_errors"])
+                   for e in kernel.build_errors())
         print("ok")
     """
     done = subprocess.run([sys.executable, "-c", textwrap.dedent(code), kernel.lib()._name],
@@ -213,14 +233,14 @@ def test_without_a_compiler_radau13_runs_its_numpy_code(tmp_path):
     code = """
         import warnings
         import shutil
-        from model import kernel
+        from model.integrate import kernel
         import model
         kernel._compilers = lambda: []
         with warnings.catch_warnings():
             warnings.simplefilter("error")          # no compiler at all: no warning either
             assert kernel.lib() is None
         s = model.Solver(model.Cone.case2(12.0), 8, method="radau13")
-        assert not s.stepper.compiled
+        assert s.stepper.backend.name == "numpy"
         snap = s.advance_to(2 * model.Cone.case2(12.0).T_sc)
         assert s.status != "failed" and snap.stage == 2 and snap.F == snap.F, s.status
         print("ok")
@@ -235,7 +255,7 @@ def test_a_broken_compiler_warns_and_falls_back(tmp_path):
     bad.chmod(0o755)
     code = """
         import warnings
-        from model import kernel
+        from model.integrate import kernel
         kernel._compilers = lambda: [%r]
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
@@ -254,15 +274,16 @@ def test_a_broken_compiler_warns_and_falls_back(tmp_path):
 
 def test_conefmu_kernel_selects_the_code(tmp_path):
     numpy_only = _python("""
-        from model import kernel
+        from model.integrate import kernel
         import model
         assert kernel.lib() is None
-        assert not model.Solver(model.Cone.case2(12.0), 8, method="radau13").stepper.compiled
+        s = model.Solver(model.Cone.case2(12.0), 8, method="radau13")
+        assert s.stepper.backend.name == "numpy"
         print("ok")
     """, {"CONEFMU_KERNEL": "numpy"})
     assert numpy_only.returncode == 0 and "ok" in numpy_only.stdout, numpy_only.stderr
     must_build = _python("""
-        from model import kernel
+        from model.integrate import kernel
         kernel._compilers = lambda: []
         kernel.lib()
     """, {"CONEFMU_KERNEL": "c", "CONEFMU_CACHE_DIR": str(tmp_path)})
@@ -271,7 +292,7 @@ def test_conefmu_kernel_selects_the_code(tmp_path):
 
 
 def test_order_5_radau_is_not_affected():
-    """Only RadauIIA (radau9, radau13) uses the kernel; radau keeps LAPACK's 2N x 2N LU."""
+    """Only radau9 and radau13 use the kernel; radau keeps LAPACK's 2N x 2N LU (its cost is
+    calibrated on it, model.analysis.fidelity)."""
     solver = model.Solver(model.Cone.case2(12.0), 8, method="radau")
-    assert not hasattr(solver.stepper, "compiled")
-    assert isinstance(solver.stepper, I.Radau5)
+    assert solver.stepper.backend.name == "numpy" and solver.stepper.stages == 3

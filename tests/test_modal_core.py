@@ -34,11 +34,11 @@ from support.shell_fe import dry_eigenvalues
 
 import model
 from model import Cone, frequencies, get_tables, modal_basis, regime, time_ratio
-from model.tables import clear_memory_cache
-from model.cache import cache_dir
-from model.hydro import HydroTables, _spherical_parts
-from model.modes import PlateModes
-from model.shell import ModeIntegrals, stiffness_T
+from model.core.tables import clear_memory_cache
+from model.core.cache import cache_dir
+from model.core.hydro import HydroTables, _spherical_parts
+from model.core.modes import PlateModes
+from model.core.shell import ModeIntegrals, stiffness_T
 
 DEG = math.pi / 180.0
 TINY_BETA = 1e-9          # Cone needs beta > 0: the plate limit (case 2: delta ~ 1e-13)
@@ -597,7 +597,7 @@ def test_disk_cache_file_created_and_reused(tmp_path, monkeypatch):
     folder = cache_dir()
     assert folder.parent == tmp_path and folder.name == model.__version__
     files = sorted(p.name for p in folder.iterdir())
-    from model.cache import TABLE_FORMAT
+    from model.core.cache import TABLE_FORMAT
     assert files == [f"hydro-N12-{TABLE_FORMAT}.npz", f"shell-N12-nu0.3-{TABLE_FORMAT}.npz"], files
     _assert_correct(t1, ref)
     clear_memory_cache()

@@ -31,7 +31,7 @@ from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from model import Cone, SolverError, WagnerBreakdown, simulate
-from model import tables as tables_module
+from model.core import tables as tables_module
 
 DEG = math.pi / 180.0
 _EXPLORE = os.environ.get("CONEFMU_PROPERTY_EXAMPLES")

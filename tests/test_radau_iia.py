@@ -1,7 +1,9 @@
-"""Radau IIA of higher order (model.integrators.RadauIIA: "radau9", "radau13", the default).
+"""Radau IIA (model.integrate.radau.RadauIIA: "radau" of order 5, "radau9", "radau13", the
+default).
 
-Checked against things outside the code: Hairer & Wanner's published RADAU5 constants (which
-model.integrators also carries as literals), the collocation order conditions, the observed
+Checked against things outside the code: Hairer & Wanner's published RADAU5 constants and
+its matrices T, T^-1 (the 3-stage method with its "hairer" scaling), the collocation order
+conditions, the observed
 convergence order on a linear oscillator with its exact solution, and the water-entry
 solution of the order-5 radau at a tight tolerance (another method)."""
 
@@ -15,12 +17,14 @@ import pytest
 from scipy.linalg import expm
 
 import model
-from model import integrators as I
-from model.cone import Cone
+from model.core.cone import Cone
+from model.dynamics.impact import Point
+from model.integrate import METHODS
+from model.integrate.radau import RadauIIA, radau_iia_coefficients
 
 
 def test_three_stages_give_the_published_radau5_constants():
-    k = I.radau_iia_coefficients(3)
+    k = radau_iia_coefficients(3)
     s6 = math.sqrt(6.0)
     np.testing.assert_allclose(k["nodes"], [(4 - s6) / 10, (4 + s6) / 10, 1.0], rtol=1e-14)
     # Hairer & Wanner, RADAU5: u1 = 1/gamma = 3 + 3^(2/3) - 3^(1/3), the complex pair
@@ -31,11 +35,25 @@ def test_three_stages_give_the_published_radau5_constants():
     assert abs(k["mu_complex"][0] - complex(alpha, -beta)) < 1e-13
     np.testing.assert_allclose(k["error_weights"],
                                np.array([-13 - 7 * s6, -13 + 7 * s6, -1]) / 3, rtol=1e-13)
+    # RADAU5's T and T^-1 (Hairer's radau5.f): the Newton iteration of the order-5 method
+    # measures its convergence in these coordinates, which set its calibrated steps
+    T = np.array([[0.09443876248897524, -0.14125529502095421, 0.03002919410514742],
+                  [0.25021312296533332, 0.20412935229379994, -0.38294211275726192],
+                  [1, 1, 0]])
+    TI = np.array([[4.17871859155190428, 0.32768282076106237, 0.52337644549944951],
+                   [-4.17871859155190428, -0.32768282076106237, 0.47662355450055044],
+                   [0.50287263494578682, -2.57192694985560522, 0.59603920482822492]])
+    h = radau_iia_coefficients(3, "hairer")
+    mine = np.column_stack([h["V_real"], 2 * h["V_complex"][:, 0].real,
+                            -2 * h["V_complex"][:, 0].imag])
+    np.testing.assert_allclose(mine, T, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(h["VI_real"], TI[0], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(h["VI_complex"][0], TI[1] + 1j * TI[2], rtol=0, atol=1e-13)
 
 
 @pytest.mark.parametrize("stages", [5, 7])
 def test_nodes_weights_and_embedded_method_satisfy_their_order_conditions(stages):
-    k = I.radau_iia_coefficients(stages)
+    k = radau_iia_coefficients(stages)
     c = k["nodes"]
     assert c[-1] == 1.0 and np.all(np.diff(c) > 0) and c[0] > 0
     # b = last row of A; quadrature exact to degree 2s - 2 (order 2s - 1), not beyond
@@ -69,7 +87,7 @@ def test_stability_function_of_three_stages_is_the_23_pade_approximant():
         "radau_order", Path(__file__).resolve().parents[1] / "bench" / "radau_order.py")
     radau_order = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(radau_order)
-    A = I.radau_iia_coefficients(3)["A"]
+    A = radau_iia_coefficients(3)["A"]
     for theta in (0.5, 2.0, 5.0, 12.0):
         z = 1j * theta
         R = 1 + z * A[-1] @ np.linalg.solve(np.eye(3) - z * A, np.ones(3))
@@ -80,19 +98,20 @@ def test_stability_function_of_three_stages_is_the_23_pade_approximant():
 
 
 class Oscillator:
-    """y' = L y on a in [0, 1], L with eigenvalues +- 30 i and -2 +- 5 i: the ImpactSystem
-    interface the steppers use, with the exact solution expm(L a) y0."""
+    """y' = L y on a in [0, 1], L with eigenvalues +- 30 i and -2 +- 5 i: the System protocol
+    of model.integrate.base, with the exact solution expm(L a) y0."""
+
+    size = 4
 
     def __init__(self):
         blocks = [np.array([[0.0, 30.0], [-30.0, 0.0]]), np.array([[-2.0, 5.0], [-5.0, -2.0]])]
         self.L = np.block([[blocks[0], np.zeros((2, 2))], [np.zeros((2, 2)), blocks[1]]])
-        self.nfev = self.njev = 0
 
-    def rhs(self, a, y):
-        return self.L @ y
-
-    def rhs_many(self, a, Y):
+    def rhs(self, a, Y):
         return Y @ self.L.T
+
+    def point(self, a, y):
+        return Point(a, np.array(y, float), a, 1.0, 1.0, self.L @ y, None)
 
     def jacobian(self, a, y):
         return self.L.copy()
@@ -101,28 +120,33 @@ class Oscillator:
         return 1.0, 1.0
 
 
-def _fixed_step_error(cls, h):
-    class Fixed(cls):
-        def step(self):
-            self.h = h
-            return super().step()
+class Fixed(RadauIIA):
+    """A fixed step h that accepts every converged step."""
 
-        def _attempt(self, h_, extrapolate):             # accept every converged step
-            ok, Z, rate, err, err_norm, ZE, scale = super()._attempt(h_, extrapolate)
-            return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale
+    def step(self):
+        self.h = self.fixed_h
+        return super().step()
 
+    def _attempt(self, h_, extrapolate):
+        ok, Z, rate, err, err_norm, ZE, scale, n_iter, nfev = super()._attempt(h_, extrapolate)
+        return ok, Z, rate, err, (0.0 if ok else err_norm), ZE, scale, n_iter, nfev
+
+
+def _fixed_step_error(method, h):
     sys_ = Oscillator()
     y0 = np.array([1.0, 0.0, 0.5, -0.5])
-    st = Fixed(sys_, y0, rtol=1e-12)
+    settings = METHODS[method].keywords
+    st = Fixed(sys_, y0, rtol=1e-12, **settings)
+    st.fixed_h = h
     while st.a < 1.0 - 1e-14:
         st.step()
     return np.abs(st.y - expm(sys_.L) @ y0).max()
 
 
-@pytest.mark.parametrize("cls, order", [(I.Radau5, 5), (I.Radau9, 9), (I.RadauIIA, 13)])
-def test_observed_order_on_a_linear_oscillator(cls, order):
+@pytest.mark.parametrize("method, order", [("radau", 5), ("radau9", 9), ("radau13", 13)])
+def test_observed_order_on_a_linear_oscillator(method, order):
     hs = {5: (1 / 40, 1 / 80), 9: (1 / 10, 1 / 20), 13: (1 / 5, 1 / 10)}[order]
-    e1, e2 = (_fixed_step_error(cls, h) for h in hs)
+    e1, e2 = (_fixed_step_error(method, h) for h in hs)
     observed = math.log2(e1 / e2)
     assert observed > order - 1.0, (e1, e2, observed)
 

@@ -31,11 +31,11 @@ import numpy as np
 import pytest
 
 from model import (Cone, Solver, SolverError, WagnerBreakdown, get_tables, simulate)
-from model.tables import clear_memory_cache
-from model.cache import cache_dir
-from model.hydro import HydroTables
-from model.modes import PlateModes
-from model.shell import stiffness_T
+from model.core.tables import clear_memory_cache
+from model.core.cache import cache_dir
+from model.core.hydro import HydroTables
+from model.core.modes import PlateModes
+from model.core.shell import stiffness_T
 
 DEG = math.pi / 180.0
 REPO = Path(__file__).resolve().parents[1]
@@ -429,7 +429,7 @@ def test_writer_killed_mid_write_leaves_no_trace(private_cache):
     ref = _reference(8, 0.3)
     code = textwrap.dedent("""
         import os, numpy as np
-        import model.cache as cache
+        import model.core.cache as cache
         real = np.savez
         def savez(fh, **arrays):
             fh.write(b"PK\\x03\\x04 half a zip file")
@@ -480,7 +480,7 @@ def _read_only_mechanism(probe_dir: Path):
 _CHILD = textwrap.dedent("""
     import errno, json, os, sys, tempfile, types, warnings
     import numpy as np
-    import model.cache
+    import model.core.cache
     read_only, simulate_ro, forbid_build = sys.argv[1], sys.argv[2] == "1", sys.argv[3] == "1"
     if simulate_ro:
         real_mkstemp = tempfile.mkstemp
@@ -488,12 +488,12 @@ _CHILD = textwrap.dedent("""
             if dir is not None and os.path.realpath(dir).startswith(os.path.realpath(read_only)):
                 raise PermissionError(errno.EACCES, "Permission denied (simulated)", dir)
             return real_mkstemp(*args, dir=dir, **kw)
-        model.cache.tempfile = types.SimpleNamespace(mkstemp=mkstemp)
+        model.core.cache.tempfile = types.SimpleNamespace(mkstemp=mkstemp)
     from model import get_tables
-    from model import tables as tm
-    from model.hydro import HydroTables
-    from model.modes import PlateModes
-    from model.shell import stiffness_T
+    from model.core import tables as tm
+    from model.core.hydro import HydroTables
+    from model.core.modes import PlateModes
+    from model.core.shell import stiffness_T
     modes = PlateModes(8)
     hydro = HydroTables(modes)
     ref = {"lam": modes.lam, "S1": hydro.S1, "f1": hydro.f1, "T": stiffness_T(modes, 0.3)}
@@ -560,7 +560,7 @@ _BUILDERS = 3
 
 
 class _SlowWritingNumpy:
-    """numpy for model.cache, but np.savez writes in 4 kB pieces 2 ms apart: a file being
+    """numpy for model.core.cache, but np.savez writes in 4 kB pieces 2 ms apart: a file being
     written stays half-written long enough for another process to find it."""
 
     def __getattr__(self, name):
@@ -583,8 +583,8 @@ def _race_worker(cache: str, barrier, queue, keys, role):
     wait for the key's first file to appear and load the tables at once."""
     os.environ["CONEFMU_CACHE_DIR"] = cache
     os.environ.pop("CONEFMU_NO_DISK_CACHE", None)
-    import model.cache
-    model.cache.np = _SlowWritingNumpy()
+    import model.core.cache
+    model.core.cache.np = _SlowWritingNumpy()
     out = []
     try:
         with warnings.catch_warnings(record=True) as caught:

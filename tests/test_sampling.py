@@ -1,9 +1,8 @@
 """Tests of Solver.sample, the batched output path of `simulate`: it must give what
 [advance_to(t) for t in times] gives, whatever the grouping of the times into calls.
 
-Independent references: the one-time path advance_to (scalar secant root, one-point table
-look-ups and solves) on a fresh solver of the same settings, and the Wagner condition (3.20)
-t = pi a / 4 + b.Q(a) evaluated here with the scalar table look-up hydro.Q_at.
+References: the one-time path advance_to (one time per call) on a fresh solver of the same
+settings, and the Wagner condition (3.20) t = pi a / 4 + b.Q(a) evaluated here.
 """
 
 from __future__ import annotations
@@ -101,8 +100,8 @@ def test_grouping_does_not_change_results(cone, method):
 
 @pytest.mark.parametrize("method", list(SETTINGS))
 def test_sampled_wetted_radius_solves_the_wagner_condition(cone, method):
-    """(3.20) at the returned a and b, t = pi a / 4 + b.Q(a) with the scalar look-up Q_at,
-    is the requested time to 1e-13 at every impact-stage sample."""
+    """(3.20) at the returned a and b, t = pi a / 4 + b.Q(a), is the requested time to 1e-13
+    at every impact-stage sample."""
     solver = Solver(cone, N, **SETTINGS[method])
     times = np.linspace(0.0, 1.2 * cone.T_sc, 97)
     snaps = solver.sample(times)
@@ -111,7 +110,7 @@ def test_sampled_wetted_radius_solves_the_wagner_condition(cone, method):
     assert len(impact) > 50
     for s in impact:
         d = s.dimless
-        t = 0.25 * math.pi * d["a"] + float(d["b"] @ hydro.Q_at(d["a"]))
+        t = 0.25 * math.pi * d["a"] + float(d["b"] @ hydro.Q(d["a"]))
         assert abs(t - d["t"]) <= 1e-13, (d["t"], t)
         assert 0.0 <= d["a"] <= 1.0
 
@@ -149,42 +148,55 @@ def test_sample_breakdown_is_the_solver_failure(cone):
 
 
 @pytest.mark.parametrize("method", ["radau", "RK45"])
-def test_step_y_many_is_y(cone, method):
+def test_step_y_many_is_the_dense_output(cone, method):
     """Step.y_many (Horner for polynomial steps, scipy's DenseOutput otherwise) and the
-    stacked Step.y_each equal Step.y, clamped to the ends outside [a0, a1]."""
-    from model.integrators import Step
+    stacked Step.y_each equal the step's polynomial (numpy's polyval) or scipy's own dense
+    output at each point, clamped to the ends outside [a0, a1]."""
+    from numpy.polynomial import polynomial as P
+
+    from model.integrate import Step
     s = Solver(cone, N, **SETTINGS[method])
     steps = []
     for t in (0.2, 0.4, 0.6):
         s.advance_to(t * cone.T_sc)
         steps.append(s.step)
+
+    def reference(step, x):
+        if x <= step.a0:
+            return step.y0
+        if x >= step.a1:
+            return step.y1
+        if step.coef is not None:
+            return P.polyval((x - step.a0) / (step.a1 - step.a0), step.coef)
+        return step.dense(x)
+
     for step in steps:
         h = step.a1 - step.a0
         a = np.array([step.a0 - h, step.a0, step.a0 + 0.3 * h, step.a0 + 0.7 * h, step.a1,
                       step.a1 + h])
         got = step.y_many(a)
-        ref = np.array([step.y(x) for x in a])
+        ref = np.array([reference(step, x) for x in a])
         assert got.shape == (len(a), 2 * N)
-        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-15 * np.abs(ref).max())
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-14 * np.abs(ref).max())
         np.testing.assert_array_equal(got[[0, 1]], [step.y0, step.y0])
         np.testing.assert_array_equal(got[[-2, -1]], [step.y1, step.y1])
     a = np.array([st.a0 + f * (st.a1 - st.a0) for st in steps for f in (0.0, 0.25, 0.9)])
     each = Step.y_each(steps, [0, 3, 6, 9])
     idx = np.array([0, 2, 4, 5, 7])
-    ref = np.array([steps[i // 3].y(a[i]) for i in idx])
-    if method == "radau":           # stacked Horner: the operations of y, point by point
-        np.testing.assert_array_equal(each(idx, a[idx]), ref)
+    one_by_one = np.array([steps[i // 3].y_many([a[i]])[0] for i in idx])
+    if method == "radau":           # stacked Horner: the operations of y_many, point by point
+        np.testing.assert_array_equal(each(idx, a[idx]), one_by_one)
     else:                           # DenseOutput: a matrix product over the abscissae
-        np.testing.assert_allclose(each(idx, a[idx]), ref, rtol=0,
-                                   atol=1e-15 * np.abs(ref).max())
+        np.testing.assert_allclose(each(idx, a[idx]), one_by_one, rtol=0,
+                                   atol=1e-15 * np.abs(one_by_one).max())
 
 
-def test_penetration_states_are_state(cone):
+def test_penetration_states_do_not_depend_on_the_batch(cone):
     s = Solver(cone, N, rtol=1e-6)
     s.advance_to(2.0 * cone.T_sc)
     pen = s.penetration
     t = np.linspace(pen.t_star, pen.t_star + 3.0, 7)
     many = pen.states(t)
     for k, tk in enumerate(t):
-        for x, y in zip((m[k] for m in many), pen.state(float(tk)), strict=True):
-            np.testing.assert_array_equal(x, y)
+        for x, y in zip((m[k] for m in many), pen.states([tk]), strict=True):
+            np.testing.assert_array_equal(x, y[0])

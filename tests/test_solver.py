@@ -10,7 +10,7 @@ Every assertion compares with a value obtained independently of the code under t
   place of the model's wet-mode closed form, and the energy of (3.22) formed here from M and K;
 * the paper's own method (fixed-step RK4 in a at da = 1e-4, NOTES: converged to ~1e-13);
 * finite differences of `Result.w` and scipy.integrate.quad of (2.17)-(2.18) for the strains,
-  in place of the model's spectral integrals (model.shell.ModeIntegrals);
+  in place of the model's spectral integrals (model.core.shell.ModeIntegrals);
 * Gauss quadrature (r = a sin theta removes the contact-line singularity) of the pressure and
   of (3.10a) with (3.14b) for f_n(a), in place of the model's closed-form moments and tables.
 """
@@ -208,9 +208,7 @@ def test_penetration_stage_exact(run12, case2):
                               rtol=1e-12, atol=1e-16, t_eval=t)
     assert sol.success
     pen = solver.penetration
-    states = [pen.state(float(tk)) for tk in t]
-    b = np.array([st[0] for st in states])
-    bdot = np.array([st[1] for st in states])
+    b, bdot, _ = pen.states(t)
     assert _rel(b, sol.y[:N].T) <= 1e-8                  # measured 3e-13
     assert _rel(bdot, (Minv @ sol.y[N:]).T) <= 1e-8      # measured 2e-11
     energy = 0.5 * np.einsum("ti,ij,tj->t", bdot, M, bdot) \

@@ -19,8 +19,6 @@ on a grid of step 0.002).
 
 from __future__ import annotations
 
-import bisect
-
 import numpy as np
 from scipy import special
 
@@ -84,12 +82,11 @@ class HydroTables:
         self.interp = ChebyshevPanels(breaks, coef)     # values (..., N, 2): Q and Q'
         self.S_breaks = np.asarray(S_breaks)            # S(a_j) at the panel breaks
         self.f_breaks = np.asarray(f_breaks)
-        self._gauss = gauss_legendre(ORDER + 3)         # exact for a^2 Q_n Q_m per panel
+        self.gauss = gauss_legendre(ORDER + 3)         # exact for a^2 Q_n Q_m per panel
         # Hot-path copies: coefficients of Q and of (Q, Q') as contiguous 2-D blocks per panel.
-        self._coef_Q = np.ascontiguousarray(self.interp.coef[..., 0])
-        self._coef_QdQ = np.ascontiguousarray(
+        self.coef_Q = np.ascontiguousarray(self.interp.coef[..., 0])
+        self.coef_QdQ = np.ascontiguousarray(
             self.interp.coef.reshape(self.interp.coef.shape[0], self.interp.order + 1, -1))
-        self._breaks_list = self.interp.breaks.tolist()
         self.S1 = self.S(1.0)
         self.f1 = self.f(1.0)
 
@@ -136,20 +133,32 @@ class HydroTables:
         return (Q.T * weight) @ Q, -(weight @ Q)
 
     # ------------------------------------------------------------- evaluate
+    def _panels(self, a):
+        """Panel index, its ends and the Chebyshev basis at the points a (flattened): the one
+        look-up behind every evaluation below (ChebyshevPanels.locate)."""
+        j, t = self.interp.locate(a)
+        breaks = self.interp.breaks
+        return j, breaks[j], breaks[j + 1], self.interp.basis(t)
+
     def Q(self, a) -> np.ndarray:
-        """Q_n(a), shape (*a.shape, N)."""
-        return self.interp(a)[..., 0]
+        """Q_n(a), shape (*a.shape, N). The root-finding of the output times evaluates
+        t(a) = pi a / 4 + b.Q(a) (3.20) at every iterate and needs Q only, a small fraction
+        of the cost of `at`."""
+        a = np.asarray(a, dtype=float)
+        j, _, _, basis = self._panels(a.reshape(-1))
+        Q = np.matmul(basis[:, None, :], self.coef_Q[j])[:, 0]
+        return Q.reshape(a.shape + (self.n_modes,))
 
     def dQ(self, a) -> np.ndarray:
         """Q'_n(a), shape (*a.shape, N)."""
-        return self.interp(a)[..., 1]
+        return self.at(a)[1]
 
-    def S(self, a: float) -> np.ndarray:
-        """Added-mass matrix S(a), shape (N, N)."""
+    def S(self, a) -> np.ndarray:
+        """Added-mass matrix S(a), shape (*a.shape, N, N)."""
         return self.at(a)[2]
 
-    def f(self, a: float) -> np.ndarray:
-        """f(a) = int_0^a phi_0 psi r dr, shape (N,)."""
+    def f(self, a) -> np.ndarray:
+        """f(a) = int_0^a phi_0 psi r dr, shape (*a.shape, N)."""
         return self.at(a)[3]
 
     def dS(self, a: float) -> np.ndarray:
@@ -157,60 +166,26 @@ class HydroTables:
         Q = self.Q(a)
         return (2.0 / np.pi) * a * a * np.outer(Q, Q)
 
-    def at(self, a: float):
-        """(Q, Q', S, f) at one wetted radius a in [0, 1]: the solver's table look-up."""
-        breaks = self._breaks_list
-        j = min(max(bisect.bisect_right(breaks, a) - 1, 0), len(breaks) - 2)
-        lo, hi = breaks[j], breaks[j + 1]
-        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))
-        QdQ = (basis @ self._coef_QdQ[j]).reshape(-1, 2)
-        if a <= lo:
-            return QdQ[:, 0], QdQ[:, 1], self.S_breaks[j].copy(), self.f_breaks[j].copy()
-        s, w = self._gauss
-        half = 0.5 * (a - lo)
-        x = lo + half * (s + 1.0)
-        Qg = self.interp.basis((2.0 * x - lo - hi) / (hi - lo)) @ self._coef_Q[j]
-        weight = (2.0 / np.pi) * half * w * x * x
-        Qw = Qg * weight[:, None]
-        return QdQ[:, 0], QdQ[:, 1], self.S_breaks[j] + Qg.T @ Qw, \
-            self.f_breaks[j] - Qw.sum(axis=0)
-
-    def Q_at(self, a: float) -> np.ndarray:
-        """Q_n(a) at one a (scalar fast path of Q)."""
-        breaks = self._breaks_list
-        j = min(max(bisect.bisect_right(breaks, a) - 1, 0), len(breaks) - 2)
-        lo, hi = breaks[j], breaks[j + 1]
-        return self.interp.basis((2.0 * a - lo - hi) / (hi - lo)) @ self._coef_Q[j]
-
-    def Q_many(self, a) -> np.ndarray:
-        """Q_n at several a at once, shape (K, N): the root-finding of the output times
-        evaluates t(a) = pi a / 4 + b.Q(a) (3.20) at every iterate and needs Q only, which
-        costs a small fraction of `at_many`. Same panel and products as `Q_at`."""
+    def at(self, a):
+        """(Q, Q', S, f) at the wetted radii a in [0, 1] (a number or an array): shapes
+        (*a.shape, N), (*a.shape, N), (*a.shape, N, N) and (*a.shape, N). S and f are their
+        values at the panel's lower break plus the Gauss integral of the interpolant of
+        (2/pi) x^2 Q Q^T and -(2/pi) x^2 Q from there to a."""
         a = np.asarray(a, dtype=float)
-        breaks = self.interp.breaks
-        j = np.clip(np.searchsorted(breaks, a, side="right") - 1, 0, len(breaks) - 2)
-        lo, hi = breaks[j], breaks[j + 1]
-        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))          # (K, P+1)
-        return np.matmul(basis[:, None, :], self._coef_Q[j])[:, 0]
-
-    def at_many(self, a):
-        """(Q, Q', S, f) at several wetted radii at once: shapes (K, N), (K, N), (K, N, N)
-        and (K, N)."""
-        a = np.asarray(a, dtype=float)
-        breaks = self.interp.breaks
-        j = np.clip(np.searchsorted(breaks, a, side="right") - 1, 0, len(breaks) - 2)
-        lo, hi = breaks[j], breaks[j + 1]
-        basis = self.interp.basis((2.0 * a - lo - hi) / (hi - lo))          # (K, P+1)
-        QdQ = np.matmul(basis[:, None, :], self._coef_QdQ[j])[:, 0].reshape(len(a), -1, 2)
-        s, w = self._gauss
-        half = 0.5 * (a - lo)
+        shape, N = a.shape, self.n_modes
+        flat = a.reshape(-1)
+        j, lo, hi, basis = self._panels(flat)
+        QdQ = np.matmul(basis[:, None, :], self.coef_QdQ[j])[:, 0].reshape(len(flat), N, 2)
+        s, w = self.gauss
+        half = 0.5 * (flat - lo)
         x = lo[:, None] + half[:, None] * (s + 1.0)                         # (K, G)
         Bg = self.interp.basis((2.0 * x - (lo + hi)[:, None]) / (hi - lo)[:, None])
-        Qg = np.matmul(Bg, self._coef_Q[j])                                 # (K, G, N)
+        Qg = np.matmul(Bg, self.coef_Q[j])                                 # (K, G, N)
         Qw = Qg * ((2.0 / np.pi) * half[:, None] * w * x * x)[..., None]
         S = self.S_breaks[j] + np.matmul(Qg.transpose(0, 2, 1), Qw)
         f = self.f_breaks[j] - Qw.sum(axis=1)
-        return QdQ[..., 0], QdQ[..., 1], S, f
+        return (QdQ[..., 0].reshape(shape + (N,)), QdQ[..., 1].reshape(shape + (N,)),
+                S.reshape(shape + (N, N)), f.reshape(shape + (N,)))
 
     # ---------------------------------------------------------- potentials
     def phi(self, r, a: float, n_quad: int = 64) -> np.ndarray:

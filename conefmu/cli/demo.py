@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 
 GAUGES = (0.25, 0.5, 0.75, 0.95)
+HELP = ("build the FMU, run it through fmpy for case 2 at V = 12 m/s and compare with the "
+        "model: out/demo.csv and plots")
 
 
 def run_demo(out="out", dist="dist", n_max: int = 20, stop_time: float = 0.04,
@@ -80,7 +82,7 @@ def _plots(out, t, pairs, cone):
         plt.close(fig)
 
 
-def add_demo_arguments(parser) -> None:
+def add_arguments(parser) -> None:
     parser.add_argument("--out", default="out", help="folder for the CSV and plots (out)")
     parser.add_argument("--dist", default="dist", help="folder for the FMU (dist)")
     parser.add_argument("--stop-time", type=float, default=0.04, help="stop time [s] (0.04)")
@@ -88,6 +90,6 @@ def add_demo_arguments(parser) -> None:
                         help="communication step [s] (1e-4)")
 
 
-def cmd_demo(args) -> int:
+def run(args) -> int:
     diffs = run_demo(args.out, args.dist, stop_time=args.stop_time, step=args.step)
     return 0 if max(diffs.values()) < 1e-9 else 1

@@ -1,11 +1,15 @@
-"""The compiled Newton iteration of Radau IIA (radau_kernel.c), built on first use.
+"""The compiled Newton iteration of Radau IIA (radau_kernel.c), loaded with ctypes.
 
-The C source ships with the package. On first use it is compiled with the machine's C
-compiler ($CC, else cc, gcc or clang) into the table cache directory (model.cache), under a
-name holding the hash of the source and of the compiler flags, and loaded with ctypes; every
-later process, FMU instances included, loads the same file. Without a compiler, or with
-CONEFMU_KERNEL=numpy, `lib()` returns None and RadauIIA runs its numpy code, which does the
-same iteration (to rounding) at about three times the cost per step (docs/radau_order.md).
+The library's file name holds the hash of the C source, the compiler flags and the platform
+(`library_name`), and it is looked for in this order:
+1. shipped: next to this module, where conefmu's FMU build puts the one it compiled
+   (`build_library`), so an FMU instance needs no compiler;
+2. the table cache directory (model.core.cache), where an earlier process built it;
+3. built now with the machine's C compiler ($CC, else cc, gcc or clang) into the cache.
+`origin()` says which runs: "shipped", "compiled" (built on this host, now or before) or
+"numpy". Without a compiler, or with CONEFMU_KERNEL=numpy, `lib()` returns None and RadauIIA
+runs its numpy code, which does the same iteration (to rounding) at about three times the
+cost per step (docs/radau_order.md).
 
 Why not numba: an FMU unpacks its resources to a new folder each time, and numba keys its
 on-disk cache by the source path, so every FMU instance would compile again (seconds); it
@@ -30,10 +34,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .cache import cache_dir
+from ..core.cache import cache_dir
 
-__all__ = ["lib", "available", "factor", "solve", "attempt", "stage_tables", "end_point",
-           "SOURCE"]
+__all__ = ["lib", "available", "origin", "describe", "factor", "solve", "attempt", "stage_tables",
+           "end_point", "wagner", "build_library", "library_name", "SOURCE"]
 
 SOURCE = Path(__file__).with_name("radau_kernel.c")
 # -fcx-fortran-rules: complex products without the NaN/Inf recovery of C99 Annex G, which
@@ -113,11 +117,36 @@ def _load(path: Path):
         + [_d, _d, _d, _d, _i] + [_p] * 7,
         "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 5,
         "end_point": [_i] + [_p] * 6 + [_d, _p, _p],
+        "wagner": [_i, _i] + [_p] * 6,
     }
     for name, argtypes in signatures.items():
         fn = getattr(cdll, name)
         fn.restype, fn.argtypes = _i, argtypes
     return cdll
+
+
+def library_name() -> str:
+    suffix = ".dll" if sys.platform == "win32" else ".so"
+    return f"radau_kernel-{_key()}{suffix}"
+
+
+def build_library(folder) -> Path | None:
+    """Compile the kernel into `folder` under `library_name()` (the FMU build ships it);
+    None if no compiler could build it (the reasons are in build_errors())."""
+    return _build(Path(folder) / library_name())
+
+
+def build_errors() -> list:
+    return list(_state.get("build_errors", []))
+
+
+def _load_trusted(path: Path):
+    if _trusted(path):
+        return _load(path)
+    _state.setdefault("build_errors", []).append(
+        f"{path}: not loaded, since another user could have written it (the file or its "
+        "folder is writable by others or owned by another user)")
+    return None
 
 
 def lib():
@@ -129,25 +158,21 @@ def lib():
     with _lock:
         if "lib" in _state:
             return _state["lib"]
-        cdll = None
-        suffix = ".dll" if sys.platform == "win32" else ".so"
-        name = f"radau_kernel-{_key()}{suffix}"
-        shared = cache_dir() / name
+        cdll, origin, path = None, "numpy", None
+        name = library_name()
+        shipped, shared = Path(__file__).with_name(name), cache_dir() / name
         try:
-            if not shared.exists():
-                _build(shared)
-            if shared.exists():
-                if _trusted(shared):
-                    cdll = _load(shared)
-                else:
-                    _state.setdefault("build_errors", []).append(
-                        f"{shared}: not loaded, since another user could have written it "
-                        "(the file or its folder is writable by others or owned by another "
-                        "user)")
+            if shipped.exists():
+                cdll, origin, path = _load_trusted(shipped), "shipped", shipped
+            if cdll is None:
+                if not shared.exists():
+                    _build(shared)
+                if shared.exists():
+                    cdll, origin, path = _load_trusted(shared), "compiled", shared
         except OSError as exc:
             _state.setdefault("build_errors", []).append(f"{shared}: {exc}")
         if cdll is None and _compilers():
-            cdll = _load_private(name)
+            cdll, origin, path = _load_private(name), "compiled", "a private folder"
         if cdll is None and os.environ.get("CONEFMU_KERNEL", "").lower() == "c":
             raise RuntimeError("CONEFMU_KERNEL=c but the Radau kernel could not be built: "
                                + "; ".join(_state.get("build_errors", ["no C compiler"])))
@@ -156,8 +181,25 @@ def lib():
                           "runs its numpy code (about 3x the CPU per step): "
                           + "; ".join(_state.get("build_errors", []))[:500],
                           RuntimeWarning, stacklevel=2)
-        _state["lib"] = cdll
+        _state["lib"], _state["origin"] = cdll, origin if cdll is not None else "numpy"
+        _state["path"] = str(path) if cdll is not None else None
         return cdll
+
+
+def origin() -> str:
+    """Which code radau13 runs: "shipped" (the library an FMU carries), "compiled" (built on
+    this host) or "numpy"."""
+    return "numpy" if lib() is None else _state["origin"]
+
+
+def describe() -> str:
+    """origin() with the library's path, or why the numpy code runs."""
+    if lib() is None:
+        if os.environ.get("CONEFMU_KERNEL", "").lower() == "numpy":
+            return "numpy (CONEFMU_KERNEL=numpy)"
+        errors = "; ".join(build_errors())[:300] or "no C compiler found"
+        return f"numpy (no compiled kernel: {errors})"
+    return f"{_state['origin']} ({_state['path']})"
 
 
 def _trusted(path: Path) -> bool:
@@ -281,13 +323,13 @@ class StageTables(_Packed):
 
 
 class HydroArrays:
-    """The addresses of the arrays of a hydro.Hydro table and of K / alpha, taken once per
-    ImpactSystem (which holds this object and, through it, the arrays themselves)."""
+    """The addresses of the arrays of a HydroTables and of K / alpha, taken once per stepper
+    (whose backend holds this object and, through it, the arrays themselves)."""
 
     def __init__(self, hydro, Kalpha):
-        coef, coef_QdQ = hydro._coef_Q, hydro._coef_QdQ
+        coef, coef_QdQ = hydro.coef_Q, hydro.coef_QdQ
         breaks, S_breaks, f_breaks = hydro.interp.breaks, hydro.S_breaks, hydro.f_breaks
-        gs, gw = hydro._gauss
+        gs, gw = hydro.gauss
         self.N = N = hydro.n_modes
         self.P, nb = coef.shape[0], coef.shape[1]
         self.order, self.G = nb - 1, len(gs)
@@ -300,8 +342,8 @@ class HydroArrays:
 
 
 def stage_tables(hydro: HydroArrays, gamma: float, a) -> StageTables:
-    """Q, Q', f, L and S at the points a, in C: the values of hydro.at_many, and L where
-    ImpactSystem._tables_at gives M^-1."""
+    """Q, Q', f, L and S at the points a, in C: the values of HydroTables.at, and L where
+    ImpactSystem.tables_at gives M^-1."""
     a = np.ascontiguousarray(a, dtype=float)
     st = StageTables(len(a), hydro.N)
     info = lib().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
@@ -367,3 +409,14 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y) -> np.ndarray:
     lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
                     float(gamma), _checked(y, (2 * N,)), _addr(out))
     return out
+
+
+def wagner(b, bdot, Q, dQ):
+    """The numerator and denominator of (3.37) at K points, in C (radau_kernel.c `wagner`,
+    the function the stage right-hand sides and the end point call): the mirror of
+    dynamics.wagner.contact_speed, compared with it by tests/test_kernel.py."""
+    arrays = [np.ascontiguousarray(x, dtype=float) for x in (b, bdot, Q, dQ)]
+    K, N = arrays[0].shape
+    num, den = np.empty(K), np.empty(K)
+    lib().wagner(K, N, *(_checked(x, (K, N)) for x in arrays), _addr(num), _addr(den))
+    return num, den

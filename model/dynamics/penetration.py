@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .wetdry import modal_basis
+from ..core.wetdry import modal_basis
 
 __all__ = ["Penetration"]
 
@@ -28,18 +28,12 @@ class Penetration:
         self.C0 = self.B.T @ (self.M @ b_star)
         self.Cdot0 = self.B.T @ (self.M @ bdot_star)
 
-    def state(self, t: float):
-        """b, b', b'' at dimensionless time t >= t*."""
-        C, Cdot = self._modal(t - self.t_star)
-        return self.B @ C, self.B @ Cdot, -self.B @ (self.Omega**2 * C)
-
     def states(self, t):
-        """b, b', b'' at the dimensionless times t >= t*, shape (K,) -> three (K, N), for
-        sampling many output times at once."""
+        """b, b', b'' at the dimensionless times t >= t*, shape (K,) -> three (K, N)."""
         C, Cdot = self._modal((np.asarray(t, dtype=float).reshape(-1) - self.t_star)[:, None])
 
-        # B @ c for each row c, by the matrix-vector product of `state`: each time's values
-        # are then those of `state` and do not depend on the other times evaluated with it.
+        # B @ c for each row c, one matrix-vector product per time: a time's values then do
+        # not depend on the other times evaluated with it.
         def B_times(X):
             return np.matmul(self.B, X[..., None])[..., 0]
         return B_times(C), B_times(Cdot), -B_times(self.Omega**2 * C)

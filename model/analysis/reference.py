@@ -16,30 +16,23 @@ import math
 
 import numpy as np
 
-from .cone import Cone
-from .shell import ModeIntegrals
-from .tables import get_tables
+from ..core.cone import Cone
+from ..core.tables import get_tables
+from ..dynamics import loads
+from ..results import default_times, run
 
-__all__ = ["rigid_cone", "quasi_static", "quasi_static_b", "dynamic_amplification"]
-
-
-def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a) -> np.ndarray:
-    """Static modal amplitudes under the rigid cone's pressure at wetted radius a (paper
-    scales): (D + delta T) b = alpha gamma (8 a^2 / pi^2) Q(a); shape (*a.shape, N)."""
-    a = np.asarray(a, dtype=float)
-    p_n = (8.0 * a[..., None] ** 2 / math.pi**2) * tables.hydro.Q(a)
-    K = tables.K(delta)
-    flat = p_n.reshape(-1, tables.n_modes)
-    return np.linalg.solve(K, alpha * gamma * flat.T).T.reshape(p_n.shape)
+__all__ = ["rigid_cone", "quasi_static", "dynamic_amplification"]
 
 
 def rigid_cone(cone: Cone, t) -> dict:
     """Closed-form rigid cone: a [m], adot [m/s], F [N] at times t [s]."""
     tau = np.asarray(t, dtype=float) / cone.T_sc
-    a = np.minimum(4.0 * tau / math.pi, 1.0)
+    a = loads.rigid_wetted_radius(tau)
     impact = tau < math.pi / 4
-    F = np.where(impact, 16.0 * a**2 / math.pi, 0.0) * cone.F_scale
-    adot = np.where(impact, 4.0 / math.pi, 0.0) * cone.R / cone.T_sc
+    B = np.where(impact, loads.rigid_singular_coefficient(a), 0.0)
+    no_modes = np.zeros(np.shape(a) + (1,))
+    F = loads.force(a, B, no_modes, no_modes) * cone.F_scale
+    adot = np.where(impact, loads.RIGID_ADOT, 0.0) * cone.R / cone.T_sc
     return {"t": np.asarray(t, float), "a": a * cone.R, "adot": adot, "F": F}
 
 
@@ -50,7 +43,7 @@ def quasi_static(cone: Cone, t, n_modes: int = 20, model: str = "shell") -> dict
     rigid = rigid_cone(cone, t)
     a = rigid["a"] / cone.R
     impact = np.asarray(t, float) / cone.T_sc < math.pi / 4
-    b = quasi_static_b(tables, cone.alpha, cone.gamma, delta, a) * impact[:, None]
+    b = loads.quasi_static_b(tables, cone.alpha, cone.gamma, delta, a) * impact[:, None]
     return {"t": rigid["t"], "a": rigid["a"], "F": rigid["F"], "b": b * cone.w_scale,
             "delta": delta}
 
@@ -62,17 +55,16 @@ def dynamic_amplification(cone: Cone, n_modes: int = 20, gauge_x: float | None =
 
     The elastic response runs through the impact stage and the penetration stage up to t_end
     (default 3 T_sc), where the largest response of an impulsive impact occurs."""
-    from .simulate import default_times, simulate      # simulate -> solver -> this module
     gauge_x = 0.95 * cone.R if gauge_x is None else gauge_x
     t = default_times(cone, t_end, n_times)
-    res = simulate(cone, n_modes=n_modes, t_eval=t, **solver_options)
+    res = run(cone, n_modes=n_modes, t_eval=t, **solver_options)
     qs = quasi_static(cone, t, n_modes)
     tables = get_tables(n_modes, cone.nu)
     x = np.linspace(0.0, 1.0, 401)
     psi = tables.modes.psi(x)
     w_el = np.abs(res.b @ psi).max()
     w_qs = np.abs(qs["b"] @ psi).max()
-    ops = ModeIntegrals(tables.modes, cone.nu, [gauge_x / cone.R]).strain_operators(cone.delta)
+    ops = tables.mode_integrals([gauge_x / cone.R]).strain_operators(cone.delta)
     e_el = np.abs(res.b @ ops[strain]).max()
     e_qs = np.abs(qs["b"] @ ops[strain]).max()
     return {"deflection": w_el / w_qs, "strain": e_el / e_qs, "w_max": w_el, "w_max_qs": w_qs,

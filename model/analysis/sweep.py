@@ -1,7 +1,7 @@
 """Many scenes at once: `sweep(scenes, run=...)` on any `concurrent.futures.Executor`.
 
     import model
-    from model.sweep import sweep, Scene
+    from model import sweep, Scene
 
     scenes = [Scene(model.Cone.case2(V=v), {"n_modes": 20}) for v in (2, 4, 6, 8, 12)]
     results = sweep(scenes)                 # local process pool, 2 workers, progress bar
@@ -36,7 +36,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .cone import Cone
+from ..core.cone import Cone
+from ..dynamics.wagner import WagnerBreakdown
+from ..results import default_times
+from .fidelity import simulate
 
 __all__ = ["Scene", "sweep", "run_scene", "ProgressBar", "DEFAULT_WORKERS"]
 
@@ -160,9 +163,6 @@ def run_scene(scene) -> dict:
     t, F, w_max, strain (xx_outer at the gauge x = 0.95 R unless options give gauge_x),
     stage, t_star, peaks F_peak, w_peak, strain_peak, n_steps, model, method, n_modes, and,
     for fidelity="auto", the plan."""
-    from .impact import WagnerBreakdown
-    from .simulate import default_times, simulate
-
     if isinstance(scene, Cone):
         scene = Scene(scene)
     cone, options = scene.cone, dict(scene.options)

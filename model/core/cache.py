@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._version import __version__
+from .._version import __version__
 
 __all__ = ["cache_dir", "load_or_build", "TABLE_FORMAT"]
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .cache import load_or_build
-from .cone import check_positive_int, check_real
+from .checks import check_positive_int, check_real
 from .hydro import HydroTables
 from .modes import PlateModes
 from .shell import ModeIntegrals, stiffness_T

@@ -53,14 +53,15 @@ generalised eigenproblem and O(N x 360) arithmetic per N (a few ms). From it:
 * plate against shell: the DLD histories with delta = 0 against delta (history) and the
   static peaks (peak);
 * time integration: a calibrated table of the largest error seen at each solver_rtol, one
-  per integrator (INT_ERROR for radau, INT_ERROR_RADAU13).
+  per integrator (int_error[method] of fidelity_calibration.json).
 
-Predicted error of output o, metric m (constants below, calibrated on 82 random scenes of
-bench/calibrate_fidelity.py, N_max = 20, T_im/T_1^(w) from 0.09 to 17, steel and aluminium,
-R from 0.128 to 2 m, beta 1-20 deg, h/R 0.003-0.05, V 0.5-30 m/s; each constant is the
-largest measured/estimated ratio over those scenes times a margin of 1.5):
+Predicted error of output o, metric m (constants in fidelity_calibration.json, written by
+bench/calibrate_fidelity.py from 82 random scenes, N_max = 20, T_im/T_1^(w) from 0.09 to
+17, steel and aluminium, R from 0.128 to 2 m, beta 1-20 deg, h/R 0.003-0.05, V 0.5-30 m/s;
+each constant is the largest measured/estimated ratio over those scenes times a margin of
+1.5):
 
-    shell(N, rtol)   = C_TRUNC[m][o] tr_o(N) + INT_ERROR[m][o](rtol)
+    shell(N, rtol)   = C_TRUNC[m][o] tr_o(N) + int_error[method][m][o](rtol)
     plate(N, rtol)   = C_PLATE[m][o] pl_o + shell(N, rtol)
     quasistatic(N)   = history: 1 (w, strain), rigid's (force);
                        peak: C_QS[o] (dyn_o + kappa) + static truncation (force: rigid's)
@@ -68,13 +69,13 @@ largest measured/estimated ratio over those scenes times a margin of 1.5):
                        deflection, strain: 1 (b = 0)
 
 Predicted cost (CPU seconds on the calibration machine, for 601 output times):
-closed forms COST_OUT_CLOSED per output time; integrated models
-COST_OUT per output time + n_steps (COST_STEP + COST_STEP_N2 N^2) with, for radau,
-n_steps = (STEPS_MIN + STEPS_K rtol^-STEPS_Q) (1 + N / STEPS_N) (about the 75th percentile
-of the steps of the same runs) and, for radau13, the 75th percentile of its steps at N = 20
-(STEPS_RADAU13, carried to other N in the same way) at COST_STEP_RADAU13 per step (with the
-compiled kernel, model/kernel.py). The costs were refitted on 2026-12-15
-(bench/calibrate_fidelity.py prints measured / predicted: medians 0.5-1 at the rtols the
+closed forms out_closed per output time; integrated models out per output time +
+n_steps (step + step_n2 N^2) with, for radau, n_steps = (steps_min + steps_k rtol^-steps_q)
+(1 + N / steps_n) (about the 75th percentile of the steps of the same runs) and, for radau13,
+the 75th percentile of its steps at N = 20 (steps_radau13, carried to other N in the same
+way) at step_radau13 per step (with the compiled kernel, model/integrate/kernel.py); the
+names are the keys of "cost" in fidelity_calibration.json. The costs were refitted on
+2026-12-15 (bench/calibrate_fidelity.py prints measured / predicted: medians 0.5-1 at the rtols the
 plan picks, radau's formula high by up to 5x at rtol <= 1e-6, where radau13 is planned
 instead).
 Plate and shell cost the same (same unknowns, same integrator) and the plate's error adds to
@@ -89,20 +90,23 @@ tolerance=0.05)` runs the plan and the planned model and attaches the plan as `r
 from __future__ import annotations
 
 import functools
+import json
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy import linalg
 
-from .cone import Cone, check_positive_int, check_real
-from .shell import ModeIntegrals
-from .tables import N_MAX, get_tables
-from .wetdry import regime as _regime
+from ..core.checks import check_positive_int, check_real
+from ..core.cone import Cone
+from ..core.tables import N_MAX, get_tables
+from ..core.wetdry import regime as _regime
+from ..results import Result, run
 
 __all__ = ["Plan", "plan", "errors", "summarize", "simulate", "resolve", "estimate",
-           "OUTPUTS", "METRICS", "FIDELITIES", "MODEL_ORDER", "N_LADDER", "RTOL_LADDER",
-           "GAUGE_X_REL"]
+           "predictors", "OUTPUTS", "METRICS", "FIDELITIES", "MODEL_ORDER", "N_LADDER",
+           "RTOL_LADDERS", "GAUGE_X_REL", "CALIBRATION"]
 
 OUTPUTS = ("force", "deflection", "strain")
 METRICS = ("history", "peak")
@@ -112,70 +116,35 @@ GAUGE_X_REL = 0.95
 T_END = 3.0                       # horizon of the error definition, in T_sc
 N_TIMES = 601                     # output times of the error definition
 N_LADDER = (4, 6, 8, 10, 12, 14, 16, 20, 24, 30, 40, 50, 60, 80, 100, 120, 160, 200)
-RTOL_LADDER = (1e-2, 3e-3, 1e-3, 3e-4, 1e-4, 3e-5, 1e-5, 1e-6, 1e-7, 1e-8)
-# The solver rtols the plan considers for each integrator (INT_ERROR has one entry per rtol).
-RTOL_LADDERS = {"radau": RTOL_LADDER,
-                "radau13": (1e-5, 3e-6, 1e-6, 1e-7, 1e-8)}   # looser runs at 1e-5
 REFERENCE_RTOL = 1e-9             # the converged reference of the calibration
 REFERENCE_METHOD = "radau"
 
 # ------------------------------------------------------------------ calibrated constants
-# Largest error of the shell (N = 20, radau) at each rtol of RTOL_LADDER over the calibration
-# scenes, times 1.5 (1e-7 and 1e-8 extrapolated linearly in rtol from 1e-6).
-INT_ERROR = {
-    "history": {"force": (0.47, 0.13, 0.12, 0.012, 0.0056, 0.0041, 0.0042, 7.0e-4, 7e-5, 7e-6),
-                "deflection": (0.64, 0.084, 0.062, 0.0039, 0.0013, 4.6e-4, 4.0e-4, 4.8e-5,
-                               4.8e-6, 4.8e-7),
-                "strain": (0.74, 0.14, 0.099, 0.034, 0.021, 0.0062, 0.0031, 9.0e-4, 9e-5,
-                           9e-6)},
-    "peak": {"force": (0.14, 0.030, 0.019, 0.0079, 0.0056, 0.0039, 0.0042, 4.3e-4, 4.3e-5,
-                       4.3e-6),
-             "deflection": (0.066, 0.027, 0.0047, 8.8e-4, 1.9e-4, 3.4e-5, 2.0e-5, 7.2e-6,
-                            7.2e-7, 7.2e-8),
-             "strain": (0.11, 0.019, 0.017, 0.0083, 0.0038, 0.0033, 4.5e-4, 3.8e-4, 3.8e-5,
-                        3.8e-6)},
-}
-# The same for radau13 over RTOL_LADDERS["radau13"] (82 scenes, 2026-12-15), each entry made
-# at least the entries of the tighter rtols (a looser rtol is never planned as the more
-# accurate), and the largest of three calibrations: the numpy code and two builds of the
-# compiled kernel. The kernel takes the same steps to rounding, but at rtol 1e-5 one scene's
-# strain-history error moved 3x between builds (its Newton failures, and so its steps, hang
-# on the last bits).
-INT_ERROR_RADAU13 = {
-    "history": {
-        "force": (0.00041, 0.00015, 3.3e-05, 4.8e-06, 4.8e-07),
-        "deflection": (0.00025, 8.3e-05, 2.5e-05, 4.7e-07, 8.3e-08),
-        "strain": (0.0014, 0.0002, 7.0e-05, 4.7e-06, 1.4e-06),
-    },
-    "peak": {
-        "force": (0.00014, 3.4e-05, 1.2e-05, 1.6e-06, 3.4e-07),
-        "deflection": (3.3e-05, 1.4e-05, 3.2e-06, 5.4e-08, 2.1e-08),
-        "strain": (0.00016, 2.5e-05, 8.9e-06, 2e-06, 7.1e-07),
-    },
-}
-C_TRUNC = {"history": {"force": 8.1, "deflection": 3.9, "strain": 4.5},
-           "peak": {"force": 6.4, "deflection": 2.2, "strain": 1.6}}
-C_PLATE = {"history": {"force": 1.7, "deflection": 2.0, "strain": 1.9},
-           "peak": {"force": 0.37, "deflection": 2.0, "strain": 1.9}}
-C_QS = {"deflection": 1.2, "strain": 2.6}
-C_KAPPA = 3.5
-C_F2 = 1.75
-# cost model (CPU s on the calibration machine; refitted 2026-12-15 by least squares on the
-# runs of bench/calibrate_fidelity.py after the batched output sampling)
-COST_OUT_CLOSED = 2.1e-5
-COST_OUT = 2.0e-5
-COST_STEP = 8.3e-4
-COST_STEP_N2 = 6.0e-7
-STEPS_MIN, STEPS_K, STEPS_Q, STEPS_N = 12.0, 2.3, 0.30, 21.0
-# radau13: the 75th percentile of its steps at N = 20 on RTOL_LADDERS["radau13"] (the
-# quantile radau's STEPS_* formula follows) and its CPU per step at N = 20. Looser rtols
-# run at 1e-5 (integrators.RadauIIA.max_rtol: there its steps are limited by Newton
-# failures), so the ladder stops there.
-STEPS_RADAU13 = (62, 58, 65, 76, 90)
-# with the compiled kernel (model/kernel.py; refitted 2026-12-15): 3.3e-4 s, against 1.15e-3
-# for its numpy code, which a machine without a C compiler runs. There the plan overrates
-# radau13 by ~2x in cost, which can change which model it picks but not the error it predicts.
-COST_STEP_RADAU13 = 3.3e-4
+# From fidelity_calibration.json, written by bench/calibrate_fidelity.py (the file records the
+# date, machine, commit and settings of the calibration).
+CALIBRATION_FILE = Path(__file__).with_name("fidelity_calibration.json")
+
+
+def _tuples(x):
+    if isinstance(x, dict):
+        return {k: _tuples(v) for k, v in x.items()}
+    return tuple(_tuples(v) for v in x) if isinstance(x, list) else x
+
+
+CALIBRATION = _tuples(json.loads(CALIBRATION_FILE.read_text()))
+RTOL_LADDERS = CALIBRATION["rtol_ladders"]      # the solver rtols planned per integrator
+RTOL_LADDER = RTOL_LADDERS["radau"]
+# the largest error (times the margin) at each rtol of the integrator's ladder
+INT_ERRORS = CALIBRATION["int_error"]
+C_TRUNC, C_PLATE, C_QS = CALIBRATION["c_trunc"], CALIBRATION["c_plate"], CALIBRATION["c_qs"]
+C_KAPPA, C_F2 = CALIBRATION["c_kappa"], CALIBRATION["c_f2"]
+_COST = CALIBRATION["cost"]
+# radau13's ladder stops at 1e-5: looser rtols run at 1e-5 (integrate.max_rtol: there its steps
+# are limited by Newton failures). Its steps are the 75th percentile at N = 20 on the ladder
+# (the quantile radau's steps formula follows), its CPU per step with the compiled kernel;
+# its numpy code, which a machine without a C compiler runs, costs ~3.5x that per step: the
+# plan then overrates radau13 in cost, which can change which model it picks but not the
+# error it predicts.
 
 
 # --------------------------------------------------------------------------- the plan
@@ -250,9 +219,6 @@ def _interp_rtol(table, rtol: float, ladder=RTOL_LADDER) -> float:
     return float(math.exp(np.interp(x, lad, val)))
 
 
-INT_ERRORS = {"radau": INT_ERROR, "radau13": INT_ERROR_RADAU13}     # keyed as RTOL_LADDERS
-
-
 def _int_error(method: str, metric: str, output: str, rtol: float) -> float:
     return _interp_rtol(INT_ERRORS[method][metric][output], rtol, RTOL_LADDERS[method])
 
@@ -260,18 +226,20 @@ def _int_error(method: str, metric: str, output: str, rtol: float) -> float:
 def predicted_cost(model: str, n_modes: int, rtol: float | None,
                    n_times: int = N_TIMES, method: str = "radau") -> float:
     """CPU seconds of a run (calibration machine; see the module docstring)."""
+    c = _COST
     if model in ("rigid", "quasistatic"):
-        return n_times * COST_OUT_CLOSED * (1.0 if model == "rigid" else 1.6)
-    per_step = COST_STEP + COST_STEP_N2 * n_modes**2
+        return n_times * c["out_closed"] * (1.0 if model == "rigid" else 1.6)
+    per_step = c["step"] + c["step_n2"] * n_modes**2
     if method == "radau":
-        steps = (STEPS_MIN + STEPS_K * rtol ** -STEPS_Q) * (1.0 + n_modes / STEPS_N)
+        steps = (c["steps_min"] + c["steps_k"] * rtol ** -c["steps_q"]) * \
+            (1.0 + n_modes / c["steps_n"])
     else:
         # radau13: the calibrated steps at N = 20 and CPU per step at N = 20, carried to
         # other N as radau's are
-        steps = _interp_rtol(STEPS_RADAU13, rtol, RTOL_LADDERS["radau13"]) * \
-            (1.0 + n_modes / STEPS_N) / (1.0 + 20 / STEPS_N)
-        per_step *= COST_STEP_RADAU13 / (COST_STEP + COST_STEP_N2 * 20**2)
-    return n_times * COST_OUT + steps * per_step
+        steps = _interp_rtol(c["steps_radau13"], rtol, RTOL_LADDERS["radau13"]) * \
+            (1.0 + n_modes / c["steps_n"]) / (1.0 + 20 / c["steps_n"])
+        per_step *= c["step_radau13"] / (c["step"] + c["step_n2"] * 20**2)
+    return n_times * c["out"] + steps * per_step
 
 
 # ------------------------------------------------------------------ the DLD estimate
@@ -299,7 +267,7 @@ def _duhamel(omega, t, load):
 def _operators(n_modes: int, nu: float, gauge: float):
     tables = get_tables(n_modes, nu)
     psi = tables.modes.psi(np.linspace(0.0, 1.0, 101))
-    return tables, psi, ModeIntegrals(tables.modes, nu, [gauge])
+    return tables, psi, tables.mode_integrals([gauge])
 
 
 @functools.lru_cache(maxsize=64)
@@ -616,15 +584,24 @@ def resolve(cone: Cone, fidelity, tolerance, model: str, n_modes: int, options: 
 
 def simulate(cone: Cone, n_modes: int = 20, t_end: float | None = None, t_eval=None,
              method: str | None = None, model: str = "shell", fidelity=None,
-             tolerance: float = 0.05, metric: str = "history", **options):
-    """`model.simulate` with `fidelity` ("auto", "rigid", "quasistatic", "plate", "shell" or
-    a Plan) and `tolerance` (in (0, 1)); with "auto", n_modes is the largest N allowed (the
-    reference's) and the result carries the plan as `result.plan`."""
-    from .simulate import simulate as _simulate
+             tolerance: float = 0.05, metric: str = "history", **options) -> Result:
+    """Run the water entry of `cone` and sample it at `t_eval` [s] (default: 601 points up to
+    t_end, which defaults to 3 T_sc). `method` and `options` go to `model.Solver`.
+
+    fidelity: None (use `model`); "rigid", "quasistatic", "plate" or "shell" (as model=);
+    "auto": plan(cone, rtol=tolerance, n_modes_max=n_modes, metric=metric) chooses the
+    model, N and the solver rtol, and `result.plan` says why; or a Plan to use.
+    tolerance: relative error in (0, 1) for "auto" (this module's docstring defines it).
+
+    Raises ValueError or TypeError for an invalid input (the message names the parameter,
+    its value and the allowed range), WagnerBreakdown if the Wagner condition fails during the
+    impact stage and SolverError if the integration fails."""
+    if not isinstance(cone, Cone):
+        raise TypeError(f"cone must be a model.Cone, got {type(cone).__name__}")
     if method is not None:
         options["method"] = method
     model, n_modes, options, chosen = resolve(cone, fidelity, tolerance, model, n_modes,
                                               options, metric)
-    res = _simulate(cone, n_modes=n_modes, t_end=t_end, t_eval=t_eval, model=model, **options)
+    res = run(cone, n_modes=n_modes, t_end=t_end, t_eval=t_eval, model=model, **options)
     res.plan = chosen
     return res

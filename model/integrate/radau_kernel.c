@@ -1,8 +1,10 @@
 /* The simplified Newton iteration of Radau IIA on the impact stage (3.19)-(3.37), compiled.
 
-   Loaded by model/kernel.py through ctypes; model/integrators.py (RadauIIA) calls it when it
-   is available and runs its numpy code otherwise. The arithmetic is that of
-   RadauIIA._newton and ImpactSystem.rhs_many, with one change: the iteration matrices
+   Loaded by model/integrate/kernel.py through ctypes; model/integrate/radau.py
+   (CompiledBackend) calls it when it is available and runs its numpy code otherwise. The
+   arithmetic is that of NumpyBackend._newton and ImpactSystem.rhs, and the Wagner condition
+   (3.37) is `contact_speed` below, the mirror of model/dynamics/wagner.py (compared by
+   tests/test_kernel.py), with one change: the iteration matrices
    mu/h I - J are not factorised as 2N x 2N matrices. J is the linear part L/a' plus a rank
    one term (impact.py, `jacobian`):
 
@@ -29,6 +31,27 @@ typedef double complex cplx;
 #define PI_4 0.78539816339744830962
 
 static double cabs1(cplx z) { return fabs(creal(z)) + fabs(cimag(z)); }
+
+/* (3.37): num = 1 - Q.bdot and den = pi/4 + Q'.b (dynamics/wagner.py contact_speed). */
+static void contact_speed(int N, const double *b, const double *bdot, const double *Q,
+                          const double *dQ, double *num, double *den)
+{
+    double nu = 1.0, de = PI_4;
+    for (int r = 0; r < N; r++) { nu -= Q[r] * bdot[r]; de += dQ[r] * b[r]; }
+    *num = nu;
+    *den = de;
+}
+
+/* contact_speed at K points (rows of K x N arrays), for the test against the Python one. */
+int wagner(int K, int N, const double *b, const double *bdot, const double *Q,
+           const double *dQ, double *num, double *den)
+{
+    for (int k = 0; k < K; k++) {
+        size_t o = (size_t)k * N;
+        contact_speed(N, b + o, bdot + o, Q + o, dQ + o, num + k, den + k);
+    }
+    return 0;
+}
 
 /* LU with partial pivoting in place; piv[k] is the row swapped with row k (LAPACK's getrf
    convention, 0-based). Returns k + 1 if the k-th pivot is zero. */
@@ -193,7 +216,7 @@ int radau_solve(int N, int K, int k, const cplx *sv, double adot, const double *
     return solve_real(&it, k, r, x);
 }
 
-/* dy/da at the s stages (ImpactSystem.rhs_many): returns 1 if a stage lies where a' <= 0 or
+/* dy/da at the s stages (ImpactSystem.rhs): returns 1 if a stage lies where a' <= 0 or
    anything is not finite (the Newton iteration then fails and the step is retried). */
 static int stage_rhs(int s, int N, const double *L, const double *Q, const double *dQ,
                      const double *f, const double *Kalpha, double gamma, const double *y,
@@ -209,11 +232,8 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
         double *Fi = F + (size_t)i * n;
         for (int r = 0; r < N; r++) Fi[r] = q[r] - gamma * fi[r];
         chol_solve(N, Li, Fi);                              /* db/dt = M^-1 (q - gamma f) */
-        double num = 1.0, den = PI_4;
-        for (int r = 0; r < N; r++) {
-            num -= Qi[r] * Fi[r];
-            den += dQi[r] * b[r];
-        }
+        double num, den;
+        contact_speed(N, b, Fi, Qi, dQi, &num, &den);
         if (!(num > 0.0) || !isfinite(num * den)) return 1;
         double inv_adot = den / num;
         for (int r = 0; r < N; r++) {
@@ -227,7 +247,7 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
     return 0;
 }
 
-/* RadauIIA._newton: simplified Newton in the eigen-coordinates W = V^-1 Z of A^-1.
+/* NumpyBackend._newton: simplified Newton in the eigen-coordinates W = V^-1 Z of A^-1.
    Z (s x 2N) holds the starting guess and receives the last iterate. m = (s - 1) / 2.
    out[0] = iterations completed, out[1] = last rate (NaN before the second), out[2] = stage
    evaluations. Returns 1 converged, 0 not converged, -1 a stage with a' <= 0 or not finite,
@@ -320,7 +340,8 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
 }
 
 /* Q, Q', S, f and the Cholesky factor L of M = I + gamma S at the s points a (what
-   hydro.Hydro.at_many gives, and L where ImpactSystem._tables_at takes M^-1): Chebyshev panels of degree `order` for (Q, Q')
+   HydroTables.at gives, and L where ImpactSystem.tables_at takes M^-1): Chebyshev panels
+   of degree `order` for (Q, Q')
    (coef_QdQ: P x (order+1) x 2N, interleaved) and Q (coef_Q: P x (order+1) x N), and S, f
    as their values at the panel breaks plus a G-point Gauss rule from the break to a. */
 int stage_tables(int s, int N, int P, int order, int G, const double *a, const double *breaks,
@@ -414,7 +435,7 @@ int stage_tables(int s, int N, int P, int order, int G, const double *a, const d
 }
 
 /* The end point of a step, at the last stage (c = 1) of its tables: what
-   ImpactSystem.kinematics, rhs and jacobian_parts need there. out (8N + 2 + N^2 values):
+   ImpactSystem.point and jacobian_parts give there. out (8N + 2 + N^2 values):
    db/dt = M^-1 (q - gamma f), M^-1 Q, num = 1 - Q.db/dt, den = pi/4 + Q'.b, the slope dy/da,
    u = (dy/dt) / a'^2, g = grad a' = (-(num/den^2) Q', -M^-1 Q / den) and M = I + gamma S.
    Nothing is checked: the caller judges num and den (a' may be <= 0 or not finite). */
@@ -428,8 +449,8 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     for (int r = 0; r < N; r++) { bdot[r] = q[r] - gamma * f[r]; MQ[r] = Q[r]; }
     chol_solve(N, L, bdot);
     chol_solve(N, L, MQ);
-    double num = 1.0, den = PI_4;
-    for (int r = 0; r < N; r++) { num -= Q[r] * bdot[r]; den += dQ[r] * b[r]; }
+    double num, den;
+    contact_speed(N, b, bdot, Q, dQ, &num, &den);
     out[2 * N] = num;
     out[2 * N + 1] = den;
     double adot = num / den;
@@ -448,7 +469,7 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     return 0;
 }
 
-/* The error scale of RadauIIA._scale: per block (b, then q), max(atol, rtol * largest entry
+/* The error scale of RadauIIA.scale: per block (b, then q), max(atol, rtol * largest entry
    of the block in y0 and y1). */
 static void block_scale(int N, const double *y0, const double *y1, double rtol, double atol_b,
                         double atol_q, double *scale)

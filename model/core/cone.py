@@ -8,52 +8,14 @@ area scale R^2 gives rho V^2 R^2 / sin(beta), not the printed rho V^2 R^2 of (3.
 from __future__ import annotations
 
 import math
-import numbers
 import warnings
 from dataclasses import dataclass, fields, replace
 
-import numpy as np
+from .checks import check_finite_positive, check_real
 
-__all__ = ["Cone", "check_positive_int", "check_real"]
+__all__ = ["Cone"]
 
 BETA_MAX = math.radians(30.0)
-
-
-def check_real(name: str, value, allowed: str = "") -> float:
-    """`value` as a float if it is a real number: int, float, a numpy real scalar or a 0-d real
-    array; never a bool (True is not 1 m/s). TypeError naming `name` and `allowed` otherwise."""
-    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
-        return float(value)
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        where = f" {allowed}" if allowed else ""
-        raise TypeError(f"{name} must be a real number{where}, got {value!r} "
-                        f"({type(value).__name__})")
-    return float(value)
-
-
-def _check_finite_positive(name: str, value, unit: str) -> float:
-    value = check_real(name, value, f"> 0 {unit}")
-    if not math.isfinite(value) or value <= 0.0:
-        raise ValueError(f"{name} must be finite and > 0 {unit}, got {value!r}")
-    return value
-
-
-def check_positive_int(name: str, value, low: int = 1, high: int | None = None) -> int:
-    """Validate an integer count such as the number of modes; return it as int.
-
-    Accepts ints, numpy integers and integral floats (20.0); rejects bools, strings, NaN."""
-    allowed = f"in {low}..{high}" if high is not None else f">= {low}"
-    if isinstance(value, np.ndarray) and value.ndim == 0:
-        value = value[()]
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name} must be an integer {allowed}, got {value!r} "
-                        f"({type(value).__name__})")
-    if not float(value).is_integer():
-        raise ValueError(f"{name} must be an integer {allowed}, got {value!r}")
-    value = int(value)
-    if value < low or (high is not None and value > high):
-        raise ValueError(f"{name} must be {allowed}, got {value}")
-    return value
 
 
 _UNITS = {"h": "m", "beta": "rad", "V": "m/s", "R": "m", "E": "Pa", "rho_s": "kg/m^3",
@@ -94,7 +56,7 @@ class Cone:
             if f.name == "nu":
                 continue
             object.__setattr__(self, f.name,
-                               _check_finite_positive(f.name, getattr(self, f.name),
+                               check_finite_positive(f.name, getattr(self, f.name),
                                                       _UNITS[f.name]))
         nu = check_real("nu", self.nu, "in (0, 0.5)")
         if not (0.0 < nu < 0.5):

@@ -4,6 +4,8 @@ No physics here: parameters become a `model.Cone`, `do_step(t, h)` advances the 
 t + h (time since the start of the experiment), outputs are read off its snapshot. The FMU
 therefore gives exactly the library's numbers; the communication step never changes them.
 `build_fmu.py` subclasses `ConeFMUBase` with the number of b[n] outputs fixed (`n_max`).
+At initialisation one log line beginning `kernel:` says which code runs radau13: the library
+the FMU ships ("shipped"), one built on this host ("compiled") or its numpy code ("numpy").
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import numpy as np
 from conefmu.fmi import DefaultExperiment, FmiSlave, SlaveError, StepDiscard
 
 import model
+from model.analysis import fidelity
+from model.integrate import DEFAULT_RTOL, kernel
 from model.solver import W_MAX_POINTS
 
 GAUGE_DEFAULTS = (0.25, 0.5, 0.75, 0.95)
@@ -40,7 +44,7 @@ class ConeFMUBase(FmiSlave):
         self.h, self.beta, self.V, self.R = c.h, c.beta, c.V, c.R
         self.E, self.rho_s, self.nu, self.rho = c.E, c.rho_s, c.nu, c.rho
         self.N = min(20, self.n_max)
-        self.rtol = model.integrators.DEFAULT_RTOL
+        self.rtol = DEFAULT_RTOL
         self.fidelity = "shell"
         self.tolerance = 0.05
         self._gauges = list(GAUGE_DEFAULTS)
@@ -120,19 +124,23 @@ class ConeFMUBase(FmiSlave):
         for k, x in enumerate(self._gauges):
             if not (math.isfinite(x) and 0.0 < x <= 1.0):
                 raise SlaveError(f"parameter gauge{k + 1}.x_rel = {x} must be in (0, 1]")
-        if self.fidelity not in model.fidelity.FIDELITIES:
+        if self.fidelity not in fidelity.FIDELITIES:
             raise SlaveError(f"parameter fidelity = {self.fidelity!r} must be one of "
-                             f"{', '.join(model.fidelity.FIDELITIES)}")
+                             f"{', '.join(fidelity.FIDELITIES)}")
         self._cone = cone
 
     def on_exit_initialization(self):
         # The same choice as simulate(..., fidelity=...): one code path for FMU and library.
         options = {} if self.fidelity == "auto" else {"rtol": self.rtol}
-        kind, n_modes, options, plan = model.fidelity.resolve(
+        kind, n_modes, options, plan = fidelity.resolve(
             self._cone, self.fidelity, self.tolerance, "shell", int(self.N), options)
         if plan is not None:
             self.log(f"fidelity auto: {plan.reason}")
         self._solver = model.Solver(self._cone, n_modes=n_modes, model=kind, **options)
+        if self._solver.stepper is None:
+            self.log(f"kernel: not used ({kind} is a closed form)")
+        else:
+            self.log(f"kernel: {kernel.describe()}")
         gauges = np.array(self._gauges)
         self._w_op = self._solver.deflection_operator(np.linspace(0.0, 1.0, W_MAX_POINTS))
         self._gauge_w = self._solver.deflection_operator(gauges)

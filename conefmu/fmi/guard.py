@@ -1,0 +1,305 @@
+"""The guard around pythonfmu's entry points: status mapping, the FMI 2.0 life cycle, logging.
+
+Every pythonfmu entry point is implemented here once; a slave implements the hooks of
+FmiSlave instead (see the package docstring for the traps this works around).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import traceback
+from typing import Callable, Optional
+
+from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Real
+
+from . import state as _state
+
+__all__ = ["SlaveError", "StepDiscard", "GuardMixin", "ENTRY_POINTS", "INSTANTIATED",
+           "INITIALIZATION_MODE", "STEP_COMPLETE", "TERMINATED"]
+
+
+class SlaveError(Exception):
+    """An expected, user-facing failure (bad parameter, inconsistent input...).
+
+    Logged without a traceback; the host sees fmi2Fatal (pythonfmu has no fmi2Error).
+    """
+
+
+class StepDiscard(Exception):
+    """Raise from :meth:`FmiSlave.step` to reject the step: the host sees fmi2Discard."""
+
+
+
+# FMI 2.0 co-simulation states tracked by FmiSlave (fig. 4.2 of the standard, without the
+# error/fatal states: after fmi2Fatal the standard allows no call but fmi2FreeInstance).
+INSTANTIATED = "instantiated"
+INITIALIZATION_MODE = "initializationMode"
+STEP_COMPLETE = "stepComplete"
+TERMINATED = "terminated"
+_PHASES = (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, TERMINATED)
+
+# pythonfmu entry points called by the C++ wrapper.  They are implemented (and guarded)
+# here once; subclasses implement the hooks instead.
+ENTRY_POINTS = frozenset(
+    {
+        "setup_experiment",
+        "enter_initialization_mode",
+        "exit_initialization_mode",
+        "do_step",
+        "terminate",
+        "get_integer",
+        "get_real",
+        "get_boolean",
+        "get_string",
+        "set_integer",
+        "set_real",
+        "set_boolean",
+        "set_string",
+        "_get_fmu_state",
+        "_set_fmu_state",
+        "_fmu_state_to_bytes",
+        "_fmu_state_from_bytes",
+        "_get_log_queue",
+    }
+)
+
+_py_incref = ctypes.pythonapi.Py_IncRef
+_py_incref.argtypes, _py_incref.restype = [ctypes.py_object], None
+
+
+class GuardMixin:
+    """pythonfmu's entry points, each run under `_guard` and the FMI 2.0 state machine."""
+
+    def log(
+        self,
+        msg: str,
+        status: Fmi2Status = Fmi2Status.ok,
+        category: Optional[str] = None,
+        debug=None,
+    ):
+        """pythonfmu's log with ``%`` escaped (the text is used as a printf format)."""
+        super().log(str(msg).replace("%", "%%"), status, category)
+
+    # ---- the guard -------------------------------------------------------------------
+
+    def _fail(self, phase: str, exc: BaseException) -> None:
+        """Log an exception that is about to escape to the C++ wrapper (-> fmi2Fatal)."""
+        if isinstance(exc, SlaveError):
+            text = f"{phase} failed: {exc}"
+        else:
+            tb = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+            text = f"{phase} failed: {type(exc).__name__}: {exc}\n{tb.rstrip()}"
+        try:
+            self.log(text, Fmi2Status.error)
+        except Exception:
+            pass
+        # Pre-pay the extra DECREF of class, instance and log queue done by
+        # handle_py_exception (see module docstring); fmi2FreeInstance does the last one.
+        for obj in (type(self), self, self.log_queue):
+            _py_incref(obj)
+        self._failures += 1
+
+    def _guard(self, phase: str, fn: Callable, *args):
+        try:
+            return fn(*args)
+        except BaseException as exc:
+            self._fail(phase, exc)
+            raise
+
+    # ---- the FMI 2.0 state machine (pythonfmu's C++ side has none) --------------------
+
+    def _require_phase(self, call: str, *allowed: str) -> None:
+        """Raise SlaveError unless the instance is in one of the ``allowed`` states."""
+        phase = self._fmi_phase
+        if phase in allowed:
+            return
+        if phase == TERMINATED:
+            hint = "only fmi2FreeInstance, fmi2Reset and getters are allowed after fmi2Terminate"
+        elif phase == INSTANTIATED and STEP_COMPLETE in allowed:
+            hint = "initialise it first: fmi2EnterInitializationMode, fmi2ExitInitializationMode"
+        elif phase == INITIALIZATION_MODE and STEP_COMPLETE in allowed:
+            hint = "initialisation is not complete (fmi2ExitInitializationMode missing or failed)"
+        else:
+            hint = f"allowed in state {' or '.join(allowed)}"
+        raise SlaveError(f"{call} called in state {phase}: {hint}")
+
+    def _check_settable(self, call: str, vrs) -> None:
+        """FMI 2.0 sec. 4.2.4: which variables may be set in which state."""
+        phase = self._fmi_phase
+        for vr in vrs:
+            var = self.vars.get(vr)
+            if var is None:
+                raise SlaveError(f"{call}: no variable has value reference {vr}")
+            causality, variability = var.causality, var.variability
+            what = f"{causality.name} '{var.name}'"
+            if (
+                causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
+                or variability is Fmi2Variability.constant
+                or var.setter is None
+            ):
+                raise SlaveError(f"{call}: {what} cannot be set (not a parameter or input)")
+            if phase == TERMINATED:
+                raise SlaveError(f"{call}: {what} cannot be set after fmi2Terminate")
+            fixed = variability in (None, Fmi2Variability.fixed)
+            if phase == STEP_COMPLETE and causality is Fmi2Causality.parameter and fixed:
+                raise SlaveError(
+                    f"{call}: {what} has variability fixed and cannot be set after "
+                    "initialisation (FMI 2.0: only before fmi2ExitInitializationMode); "
+                    "use fmi2Reset to start over with new parameters"
+                )
+
+    # ---- pythonfmu entry points (do not override) ------------------------------------
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        def setup():
+            self._require_phase("fmi2SetupExperiment", INSTANTIATED)
+            self.on_setup_experiment(start_time, stop_time, tolerance)
+
+        self._guard("setup_experiment", setup)
+
+    def enter_initialization_mode(self):
+        def enter():
+            self._require_phase("fmi2EnterInitializationMode", INSTANTIATED)
+            self.on_enter_initialization()
+            self._fmi_phase = INITIALIZATION_MODE
+
+        self._guard("enter_initialization_mode", enter)
+
+    def exit_initialization_mode(self):
+        self._guard(
+            "exit_initialization_mode",
+            self._require_phase,
+            "fmi2ExitInitializationMode",
+            INITIALIZATION_MODE,
+        )
+        try:
+            self.validate_parameters()
+            self.on_exit_initialization()
+        except BaseException as exc:
+            if self.init_error_policy != "defer" or not isinstance(exc, Exception):
+                self._fail("exit_initialization_mode", exc)
+                raise
+            self._init_error = f"initialization failed: {exc}"
+            self.log(
+                f"exit_initialization_mode failed (deferred to do_step): {exc}", Fmi2Status.error
+            )
+        self._fmi_phase = STEP_COMPLETE
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
+        if self._fmi_phase != STEP_COMPLETE:
+            self._guard(
+                f"do_step(t={current_time!r}, dt={step_size!r})",
+                self._require_phase,
+                "fmi2DoStep",
+                STEP_COMPLETE,
+            )
+        if self._init_error is not None:
+            self.log(f"do_step discarded: {self._init_error}", Fmi2Status.discard)
+            return False
+        try:
+            ok = self.step(current_time, step_size)
+            if ok is not None and not ok:
+                raise StepDiscard("step() returned False")
+            if self.check_finite_outputs:
+                self._check_outputs_finite()
+            return True
+        except (StepDiscard, *self.discard_exceptions) as exc:
+            self.log(
+                f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
+                f"{type(exc).__name__}: {exc}",
+                Fmi2Status.discard,
+            )
+            return False
+        except BaseException as exc:
+            self._fail(f"do_step(t={current_time!r}, dt={step_size!r})", exc)
+            raise
+
+    def _check_outputs_finite(self):
+        for var in self.vars.values():
+            if var.causality is Fmi2Causality.output and isinstance(var, Real):
+                value = var.getter()
+                if not math.isfinite(value):
+                    raise StepDiscard(f"output '{var.name}' is {value!r}")
+
+    def terminate(self):
+        self._guard("terminate", self.on_terminate)
+        self._fmi_phase = TERMINATED
+
+    def get_real(self, vrs):
+        return self._guard("get_real", super().get_real, vrs)
+
+    def get_integer(self, vrs):
+        return self._guard("get_integer", super().get_integer, vrs)
+
+    def get_boolean(self, vrs):
+        return self._guard("get_boolean", super().get_boolean, vrs)
+
+    def get_string(self, vrs):
+        return self._guard("get_string", super().get_string, vrs)
+
+    def _set(self, phase: str, fmi_name: str, setter, vrs, values):
+        def set_values():
+            self._check_settable(fmi_name, vrs)
+            return setter(vrs, values)
+
+        return self._guard(phase, set_values)
+
+    def set_real(self, vrs, values):
+        return self._set("set_real", "fmi2SetReal", super().set_real, vrs, values)
+
+    def set_integer(self, vrs, values):
+        return self._set("set_integer", "fmi2SetInteger", super().set_integer, vrs, values)
+
+    def set_boolean(self, vrs, values):
+        return self._set("set_boolean", "fmi2SetBoolean", super().set_boolean, vrs, values)
+
+    def set_string(self, vrs, values):
+        return self._set("set_string", "fmi2SetString", super().set_string, vrs, values)
+
+    # The FMU state handed to the C++ side is an immutable bytes snapshot: pickling at
+    # get time is the deep copy we need anyway (numpy arrays keep changing in place), and
+    # it makes (de)serialization trivial.  The two static methods are called on the
+    # class, where no instance is available to guard, so they never raise: invalid data
+    # is rejected by _set_fmu_state, which can report it.
+
+    def _get_fmu_state(self):
+        def snapshot():
+            payload = {
+                "class": type(self).__qualname__,
+                "phase": self._fmi_phase,
+                "state": self.get_full_state(),
+            }
+            return _state.encode(payload)
+
+        return self._guard("get_fmu_state", snapshot)
+
+    def _set_fmu_state(self, state):
+        def restore():
+            try:
+                payload = _state.decode(state)
+            except ValueError as exc:
+                raise SlaveError(str(exc)) from None
+            if payload.get("class") != type(self).__qualname__:
+                owner, mine = payload.get("class"), type(self).__qualname__
+                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine!r}")
+            self.set_full_state(payload["state"])
+            # The FMU state includes the FMI state it was taken in (e.g. stepComplete
+            # restored after fmi2Terminate allows doStep again).
+            if payload.get("phase") in _PHASES:
+                self._fmi_phase = payload["phase"]
+
+        self._guard("set_fmu_state", restore)
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return state if isinstance(state, bytes) else b""
+
+    @staticmethod
+    def _fmu_state_from_bytes(data) -> bytes:
+        try:
+            return bytes(data)
+        except Exception:
+            return b""

@@ -1,0 +1,156 @@
+"""Declaring FMU variables with their FMI metadata (unit, displayUnit, min, max, nominal,
+description), checking parameters against their ranges, and the default full state."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Dict, Optional, Union
+
+from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
+from pythonfmu.variables import Boolean, Integer, Real, ScalarVariable, String
+
+from .guard import SlaveError
+
+__all__ = ["VariablesMixin"]
+
+_PY_TYPES = {float: Real, int: Integer, bool: Boolean, str: String}
+
+_Enumish = Union[str, Fmi2Causality, Fmi2Variability, Fmi2Initial, None]
+
+
+def _enum(enum_cls, value):
+    if value is None or isinstance(value, enum_cls):
+        return value
+    return enum_cls[value]
+
+
+
+class VariablesMixin:
+    """declare / parameter / input / output, the range check and the default full state."""
+
+    def declare(
+        self,
+        name: str,
+        causality: _Enumish,
+        *,
+        vtype: type = float,
+        variability: _Enumish = None,
+        initial: _Enumish = None,
+        unit: Optional[str] = None,
+        display_unit: Optional[str] = None,
+        min: Optional[float] = None,  # noqa: A002  (FMI attribute names)
+        max: Optional[float] = None,  # noqa: A002
+        nominal: Optional[float] = None,
+        description: Optional[str] = None,
+        getter: Optional[Callable[[], Any]] = None,
+        setter: Optional[Callable[[Any], None]] = None,
+    ) -> ScalarVariable:
+        """Register a variable and remember its XML metadata.
+
+        ``vtype`` is float/int/bool/str (-> Real/Integer/Boolean/String).  Without a
+        getter the value is the attribute ``self.<name>``, which must exist now because
+        pythonfmu reads start values from it when writing the XML.
+        """
+        var_cls = _PY_TYPES[vtype]
+        if unit is not None or display_unit is not None or nominal is not None:
+            if var_cls is not Real:
+                raise ValueError(f"{name}: unit/displayUnit/nominal are for Real variables only")
+        if (min is not None or max is not None) and var_cls not in (Real, Integer):
+            raise ValueError(f"{name}: min/max are for Real and Integer variables only")
+        units = self._units()
+        if unit is not None and unit not in units:
+            raise ValueError(f"{name}: unit {unit!r} is not defined (add it to extra_units)")
+        if display_unit is not None:
+            if unit is None or display_unit not in units[unit].display:
+                raise ValueError(f"{name}: displayUnit {display_unit!r} not defined for {unit!r}")
+        for label, bound in (("min", min), ("max", max), ("nominal", nominal)):
+            if bound is not None and not math.isfinite(bound):
+                raise ValueError(f"{name}: {label} must be finite")
+        if min is not None and max is not None and min > max:
+            raise ValueError(f"{name}: min > max")
+
+        var = var_cls(
+            name,
+            causality=_enum(Fmi2Causality, causality),
+            variability=_enum(Fmi2Variability, variability),
+            initial=_enum(Fmi2Initial, initial),
+            description=description,
+            getter=getter,
+            setter=setter,
+        )
+        self.register_variable(var)
+        self._fmi_meta[name] = {
+            "unit": unit,
+            "displayUnit": display_unit,
+            "min": min,
+            "max": max,
+            "nominal": nominal,
+        }
+        return var
+
+    def parameter(self, name: str, *, tunable: bool = False, **kw) -> ScalarVariable:
+        """A parameter (variability fixed unless ``tunable``); range-checked at init."""
+        return self.declare(name, "parameter", variability="tunable" if tunable else "fixed", **kw)
+
+    def input(self, name: str, **kw) -> ScalarVariable:
+        """An input (continuous for Real, discrete otherwise); range-checked at init."""
+        vtype = kw.get("vtype", float)
+        kw.setdefault("variability", "continuous" if vtype is float else "discrete")
+        return self.declare(name, "input", **kw)
+
+    def output(self, name: str, **kw) -> ScalarVariable:
+        """An output (continuous for Real, discrete otherwise; initial calculated)."""
+        vtype = kw.get("vtype", float)
+        kw.setdefault("variability", "continuous" if vtype is float else "discrete")
+        return self.declare(name, "output", **kw)
+
+    def calculated_parameter(self, name: str, **kw) -> ScalarVariable:
+        """A calculatedParameter (variability fixed): computed during initialization."""
+        kw.setdefault("variability", "fixed")
+        return self.declare(name, "calculatedParameter", **kw)
+
+    # ---- hooks -----------------------------------------------------------------------
+
+    def validate_parameters(self) -> None:
+        """Reject out-of-range parameters/inputs; raise SlaveError naming the variable.
+
+        Default: finiteness and the declared min/max of every parameter and input.
+        Override and call super() to add cross-checks.
+        """
+        for var in self.vars.values():
+            if var.causality not in (Fmi2Causality.parameter, Fmi2Causality.input):
+                continue
+            meta = self._fmi_meta.get(var.name)
+            if meta is None or not isinstance(var, (Real, Integer)):
+                continue
+            value = var.getter()
+            unit = f" {meta['unit']}" if meta["unit"] not in (None, "1") else ""
+            if isinstance(var, Real) and not math.isfinite(value):
+                raise SlaveError(f"{var.causality.name} '{var.name}' = {value!r} is not finite")
+            lo, hi = meta["min"], meta["max"]
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                rng = f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+                what = f" ({var.description})" if var.description else ""
+                raise SlaveError(
+                    f"{var.causality.name} '{var.name}'{what} = {value!r}{unit} "
+                    f"is outside its range {rng}{unit}"
+                )
+
+    def get_full_state(self) -> Dict[str, Any]:
+        """Everything needed to resume from here; must be picklable.
+
+        Default: the values of all registered variables.  Subclasses with hidden state
+        extend the dict (``state = super().get_full_state(); state["y"] = self._y``).
+        No copying needed: the dict is pickled immediately.
+        """
+        return {"variables": {v.name: v.getter() for v in self.vars.values()}}
+
+    def set_full_state(self, state: Dict[str, Any]) -> None:
+        """Inverse of :meth:`get_full_state` (variables without setter are skipped)."""
+        by_name = {v.name: v for v in self.vars.values()}
+        for name, value in state.get("variables", {}).items():
+            var = by_name.get(name)
+            if var is not None and var.setter is not None:
+                var.setter(value)
+
+    # ---- logging ---------------------------------------------------------------------

@@ -1,0 +1,1 @@
+"""The FMU slaves: thin adapters from FMI variables to `model` objects and back."""
