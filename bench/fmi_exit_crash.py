@@ -20,7 +20,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
 from conefmu import fmi  # noqa: E402
-from conefmu.fmi import testing as fmi_testing  # noqa: E402
+from support import hosts as fmi_testing  # noqa: E402
 
 
 def main():

@@ -38,7 +38,7 @@ else:
 '''
 
 # What the FMU does not run (relative to the folder holding the packages).
-NOT_SHIPPED = ("conefmu/cli", "conefmu/build.py", "conefmu/fmi/testing.py")
+NOT_SHIPPED = ("conefmu/cli", "conefmu/build.py")
 
 
 def build(dest="dist", n_max: int = 20, ship_kernel: bool = True) -> Path:

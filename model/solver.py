@@ -86,6 +86,12 @@ class States(Sequence):
         return States(cone, gamma, {k: np.concatenate([p[k] for p in parts]) for k in keys})
 
 
+def _counter(name):
+    """The stepper's counter `name` (0 for the closed forms), as a property of the Solver."""
+    return property(lambda self: 0 if self.stepper is None else getattr(self.stepper, name),
+                    doc=f"the stepper's {name}")
+
+
 class Solver:
     """Advance the water entry of `cone` to any time.
 
@@ -133,24 +139,7 @@ class Solver:
         self.message = ""
 
     # ----------------------------------------------------------- counters
-    def _count(self, name):
-        return 0 if self.stepper is None else getattr(self.stepper, name)
-
-    @property
-    def nfev(self):
-        return self._count("nfev")
-
-    @property
-    def njev(self):
-        return self._count("njev")
-
-    @property
-    def nsteps(self):
-        return self._count("nsteps")
-
-    @property
-    def nlu(self):
-        return self._count("nlu")
+    nfev, njev, nsteps, nlu = (_counter(name) for name in ("nfev", "njev", "nsteps", "nlu"))
 
     @property
     def t(self) -> float:

@@ -54,7 +54,7 @@ class Case:
         self.call("exitInitializationMode", self.fmu.exitInitializationMode)
 
     def free(self):
-        """fmi2FreeInstance once, then forget the pointer (conefmu.fmi.testing.free_instance)."""
+        """fmi2FreeInstance once, then forget the pointer (tests/support/hosts.py free_instance)."""
         if self.fmu.component is None:
             return False
         try:

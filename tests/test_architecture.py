@@ -5,7 +5,7 @@
   model/ or conefmu/ (imports inside functions count: a lazy import is still a circle);
 * model/ knows nothing of FMI or of conefmu; conefmu/fmi/ (the pythonfmu plumbing) knows
   no physics; what the FMU ships (model/, conefmu/fmi/, conefmu/slaves/) never imports what
-  it does not ship (the CLI, the build, the test helpers);
+  it does not ship (the CLI, the build; the test helpers live in tests/support/);
 * every function docs/physics.md names for an equation exists.
 """
 
@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("model", "conefmu")
 MODEL_LAYERS = ("model._version", "model.core", "model.dynamics", "model.integrate",
                 "model.solver", "model.results", "model.analysis")
-NOT_SHIPPED = ("conefmu.cli", "conefmu.build", "conefmu.fmi.testing")
+NOT_SHIPPED = ("conefmu.cli", "conefmu.build")
 
 
 def _modules() -> dict:
@@ -124,7 +124,7 @@ def test_model_knows_no_fmi_and_the_plumbing_no_physics(graph):
         if name.startswith("model"):
             assert not re.search(r"^\s*(import|from)\s+(conefmu|pythonfmu|fmpy)\b", text, re.M), \
                 name
-        if name.startswith("conefmu.fmi") and name != "conefmu.fmi.testing":
+        if name.startswith("conefmu.fmi"):
             assert not any(d.startswith("model") for d in graph[name]), name
 
 

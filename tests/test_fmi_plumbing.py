@@ -28,7 +28,7 @@ from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from conefmu import fmi  # noqa: E402
-from conefmu.fmi import testing as fmi_testing  # noqa: E402
+from support import hosts as fmi_testing  # noqa: E402
 
 FATAL, DISCARD, ERROR = 4, 2, 3
 X0, K, M = 0.01, 100.0, 1.0
@@ -282,7 +282,7 @@ BAD_PARAMETER_CHILD = """
     import gc, json, sys
     sys.path[:0] = [sys.argv[3], sys.argv[4]]
     import fmpy
-    from conefmu.fmi.testing import open_slave, set_values
+    from support.hosts import open_slave, set_values
 
     fmu_path, unzip_dir, values = sys.argv[1], sys.argv[2], json.loads(sys.argv[5])
     report = {}
@@ -354,7 +354,7 @@ def test_corrupt_serialized_state_is_rejected_with_a_message(toy_fmu, toy_dir):
         import json, sys
         sys.path[:0] = [sys.argv[3], sys.argv[4]]
         import fmpy
-        from conefmu.fmi.testing import open_slave
+        from support.hosts import open_slave
         slave = open_slave(sys.argv[1], unzip_dir=sys.argv[2])
         slave.fmu.setupExperiment(startTime=0.0)
         slave.fmu.enterInitializationMode()

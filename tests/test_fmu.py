@@ -29,7 +29,7 @@ from fmpy.validation import validate_fmu
 
 import model
 from conefmu.build import build
-from conefmu.fmi.testing import open_slave, set_values
+from support.hosts import open_slave, set_values
 
 HERE = Path(__file__).resolve().parent
 RTOL = 1e-9
@@ -172,12 +172,13 @@ def test_fmu_ships_the_kernel_and_runs_it_without_a_compiler(fmu20, unzipped20, 
     shipped = resources / "model" / "integrate" / "radau_kernel.c"
     assert shipped.read_bytes() == kernel.SOURCE.read_bytes()
     assert (shipped.parent / kernel.library_name()).exists()
-    for left_out in ("conefmu/cli", "conefmu/build.py", "conefmu/fmi/testing.py"):
+    for left_out in ("conefmu/cli", "conefmu/build.py"):
         assert not (resources / left_out).exists(), left_out
     assert (resources / "conefmu" / "slaves" / "cone.py").exists()
     code = """
 import json, sys
-from conefmu.fmi.testing import open_slave
+sys.path.insert(0, sys.argv[3])
+from support.hosts import open_slave
 slave = open_slave(sys.argv[1], unzip_dir=sys.argv[2])
 slave.fmu.setupExperiment(startTime=0.0)
 slave.fmu.enterInitializationMode()
@@ -192,7 +193,7 @@ print(json.dumps([r.message for r in slave.logs if r.message.startswith("kernel:
            "CONEFMU_CACHE_DIR": str(tmp_path / "cache"),
            "PYTHONPATH": str(HERE.parent)}
     proc = subprocess.run([sys.executable, "-c", code, str(fmu20),
-                           str(unzipped20)], capture_output=True, text=True, env=env,
+                           str(unzipped20), str(HERE)], capture_output=True, text=True, env=env,
                           timeout=300, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     lines = json.loads(proc.stdout.strip().splitlines()[-1])

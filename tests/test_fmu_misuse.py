@@ -12,7 +12,7 @@ All cases run on separate instances in ONE child process (tests/fmu_misuse_child
 which also frees every failed instance and then runs a fresh one: a crash anywhere would show
 as a negative return code. Freeing twice is the host's bug (pythonfmu deletes the C++ component
 before any FMU code can notice; glibc aborts): only the safe pattern -- forget the pointer,
-`conefmu.fmi.testing.free_instance` -- is tested; `raw_double_free` in the child shows the
+`tests/support/hosts.py`'s `free_instance` -- is tested; `raw_double_free` in the child shows the
 abort when run by hand.
 """
 
@@ -28,7 +28,7 @@ import fmpy
 import pytest
 
 from conefmu.build import build
-from conefmu.fmi.testing import free_instance, open_slave
+from support.hosts import free_instance, open_slave
 
 HERE = Path(__file__).resolve().parent
 FATAL = 4

@@ -1,90 +1,19 @@
-"""Choose the cheapest model that meets a tolerance: `plan(cone, outputs, rtol)`.
+"""Choose the cheapest model that meets a tolerance: `plan(cone, outputs, rtol)`; and
+`simulate`, a run with that choice.
 
 Candidates, cheapest first: the rigid cone (closed form, b = 0), the quasi-static shell (the
 rigid cone's load on the static shell, one linear solve per output time), Scolan's plate
 (delta = 0) and the full shell, the last two integrated with N modes by the order-5 Radau IIA
 ("radau") or by radau13 (order 13, the library's default) at a relative tolerance
-`solver_rtol`; each integrator has its own calibrated error and cost tables below. radau is
-the cheaper at loose tolerances, radau13 at tight ones (radau13 at rtol 1e-6 is ~10x more
-accurate than radau at 1e-6 for about the same CPU). `plan` predicts the error of every
-candidate (model, N, method, solver_rtol) from cheap estimates, never from a run, and
-returns the cheapest one whose predicted error is within the tolerance, with the reason.
-
-Error definition (what "within tolerance" means)
-------------------------------------------------
-The reference is the full shell with `n_modes_max` modes integrated to convergence. Every
-output is sampled on the default grid, 601 times from 0 to 3 T_sc (the impact stage and
-about two of its durations of free vibration), and compared with the reference relative to the
-reference's largest value:
-
-* "force": F(t). The Wagner force drops at the end of the impact stage t*, so any pointwise
-  norm is O(1) at samples between the two models' t*; those samples are left out and the
-  relative shift of t*, |t* - t*_ref| / t*_ref, counts as an error instead.
-* "deflection": w_max(t), the largest |w| over the generator at each time.
-* "strain": the tension-positive strain xx_outer at the gauge x = 0.95 R.
-
-metric="history" (default): max_t |y(t) - y_ref(t)| / max_t |y_ref|.
-metric="peak": |max_t |y| - max_t |y_ref|| / max_t |y_ref| (the design value of each output).
-The planned error is the largest over the requested outputs. `errors()` measures it.
-
-The estimates
--------------
-All come from one cheap "decoupled linear dynamic" (DLD) estimate: the rigid cone's pressure
-(a = 4t/pi, p_n = (8 a^2 / pi^2) Q_n(a)) drives the shell in its fully wetted modes,
-K B = mu M(1) B, each mode an undamped oscillator solved exactly (Duhamel integral of the
-piecewise-linear load) up to t_im = pi/4 and in free vibration after it. It costs one
-generalised eigenproblem and O(N x 360) arithmetic per N (a few ms). From it:
-
-* truncation of the shell at N < n_modes_max: tr_o(N) = max_t |y_N - y_Nmax| / max |y_Nmax|
-  of the DLD histories (o = w_max, strain; for the force, the DLD strain truncation is the
-  proxy: the force depends on the accelerations of the highest modes, as the gauge strain
-  does on their curvature);
-* the quasi-static model's dynamic error: the DLD peak against the static peak (the DAF
-  estimate of the cone, mode by mode and gauge by gauge, not only through T_im / T_1^(w));
-* the load coupling: the DLD deflection in the Wagner condition (3.37) lowers its
-  denominator pi/4 + Q'.b; kappa = (pi/4) / min den - 1 is the relative speed-up of the
-  contact line that makes the elastic force differ from the rigid cone's (and kappa -> oo
-  flags a breakdown of the Wagner condition, which `reason` reports);
-* the release after t*: the rigid cone's load vanishes at t_im while the elastic shell
-  springs back, and the added-mass force of that free vibration, relative to the peak force,
-  is F2 = gamma |f(1) . M(1)^-1 Q(1)| (from M b'' = -K b / alpha with K b / alpha = gamma
-  p_n(1)); rigid and quasi-static models miss it and the free vibration (their deflection is
-  0 after t_im), so their history errors are O(1);
-* plate against shell: the DLD histories with delta = 0 against delta (history) and the
-  static peaks (peak);
-* time integration: a calibrated table of the largest error seen at each solver_rtol, one
-  per integrator (int_error[method] of fidelity_calibration.json).
-
-Predicted error of output o, metric m (constants in fidelity_calibration.json, written by
-bench/calibrate_fidelity.py from 82 random scenes, N_max = 20, T_im/T_1^(w) from 0.09 to
-17, steel and aluminium, R from 0.128 to 2 m, beta 1-20 deg, h/R 0.003-0.05, V 0.5-30 m/s;
-each constant is the largest measured/estimated ratio over those scenes times a margin of
-1.5):
-
-    shell(N, rtol)   = C_TRUNC[m][o] tr_o(N) + int_error[method][m][o](rtol)
-    plate(N, rtol)   = C_PLATE[m][o] pl_o + shell(N, rtol)
-    quasistatic(N)   = history: 1 (w, strain), rigid's (force);
-                       peak: C_QS[o] (dyn_o + kappa) + static truncation (force: rigid's)
-    rigid            = force: history C_F2 max(F2, kappa), peak C_KAPPA kappa;
-                       deflection, strain: 1 (b = 0)
-
-Predicted cost (CPU seconds on the calibration machine, for 601 output times):
-closed forms out_closed per output time; integrated models out per output time +
-n_steps (step + step_n2 N^2) with, for radau, n_steps = (steps_min + steps_k rtol^-steps_q)
-(1 + N / steps_n) (about the 75th percentile of the steps of the same runs) and, for radau13,
-the 75th percentile of its steps at N = 20 (steps_radau13, carried to other N in the same
-way) at step_radau13 per step (with the compiled kernel, model/integrate/kernel.py); the
-names are the keys of "cost" in fidelity_calibration.json. The costs were refitted on
-2026-12-15 (bench/calibrate_fidelity.py prints measured / predicted: medians 0.5-1 at the rtols the
-plan picks, radau's formula high by up to 5x at rtol <= 1e-6, where radau13 is planned
-instead).
-Plate and shell cost the same (same unknowns, same integrator) and the plate's error adds to
-the shell's, so at equal cost the shell, the more faithful model, is chosen: the plate is
-chosen only if `models` leaves the shell out. The rule is calibrated for n_modes_max = 20,
-the gauge at 0.95 R and the horizon 3 T_sc; other choices use the same estimates unverified.
-
-`plan(...)` is about 10-40 ms (tables cached); `simulate(cone, fidelity="auto",
-tolerance=0.05)` runs the plan and the planned model and attaches the plan as `result.plan`.
+`solver_rtol`. `plan` predicts the error of every candidate (model, N, method, solver_rtol)
+from cheap estimates, never from a run (one "decoupled linear dynamic" estimate: the rigid
+cone's load on the shell's wet modes, solved exactly), and returns the cheapest one whose
+predicted error is within the tolerance, with the reason. docs/fidelity.md defines the
+errors ("history" and "peak" of force, deflection and strain against the full shell with
+n_modes_max modes), the estimates and the predicted error and cost; the calibrated constants
+are read from fidelity_calibration.json (bench/calibrate_fidelity.py writes it, with the
+date, machine, commit and settings it came from). `plan(...)` takes about 10-40 ms (tables
+cached).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Host-side helpers to exercise an FMU built with :mod:`conefmu.fmi` (tests, bench).
+"""Host-side helpers to exercise an FMU built with :mod:`conefmu.fmi` (tests, benches).
 
 * :func:`open_slave` -- fmpy ``FMU2Slave`` instantiated with a logger that records every
   message (fmpy's default logger only prints, and pythonfmu sends nothing unless
@@ -7,7 +7,7 @@
   (fmpy's freeInstance twice on one instance aborts the host); :func:`rss_kib`.
 * :func:`exit_stress` -- run many host processes that make the FMU fail and exit
   without freeing it (what fmpy does after an error), and count their exit codes.
-  ``python -m conefmu.fmi_testing stress FMU '{"mass": -1}' --runs 200 [--no-workaround]``
+  ``python tests/support/hosts.py stress FMU '{"mass": -1}' --runs 200 [--no-workaround]``
   runs the experiment from the shell.
 """
 
@@ -37,7 +37,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 
 @dataclass
@@ -283,7 +283,7 @@ def valgrind_exit_errors(
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m conefmu.fmi_testing")
+    parser = argparse.ArgumentParser(prog="python tests/support/hosts.py")
     sub = parser.add_subparsers(dest="cmd", required=True)
     stress = sub.add_parser("stress", help="count exit codes of many error-exit children")
     stress.add_argument("fmu")
