@@ -13,6 +13,7 @@ from .analysis.sweep import Scene, sweep
 from .core.cone import Cone
 from .core.tables import N_MAX, Tables, get_tables
 from .core.wetdry import ModalBasis, frequencies, modal_basis, regime, time_ratio
+from .dynamics.motion import ConstantSpeed, FreeDrop, PrescribedSpeed
 from .dynamics.wagner import WagnerBreakdown
 from .integrate import DEFAULT_METHOD, METHODS
 from .results import Result
@@ -22,4 +23,4 @@ __all__ = ["__version__", "Cone", "Tables", "get_tables", "N_MAX", "ModalBasis",
            "frequencies", "modal_basis", "regime", "time_ratio", "WagnerBreakdown", "Solver",
            "SolverError", "METHODS", "DEFAULT_METHOD", "Result", "simulate",
            "dynamic_amplification", "quasi_static", "rigid_cone", "Plan", "plan", "Scene",
-           "sweep"]
+           "sweep", "ConstantSpeed", "PrescribedSpeed", "FreeDrop"]

@@ -26,7 +26,8 @@ from .solver import W_MAX_POINTS, Solver, States
 __all__ = ["run", "Result", "default_times", "check_t_end", "UNITS"]
 
 UNITS = {"t": "s", "a": "m", "adot": "m/s", "b": "m", "bdot": "m/s", "F": "N",
-         "F_series": "N", "t_star": "s", "stage": "1", "w": "m", "strain": "1", "p": "Pa"}
+         "F_series": "N", "t_star": "s", "stage": "1", "w": "m", "strain": "1", "p": "Pa",
+         "V": "m/s", "z": "m", "acc": "m/s2", "m_added": "kg", "P_e": "kg m/s"}
 
 
 def default_times(cone: Cone, t_end: float | None = None, n: int = 601) -> np.ndarray:
@@ -67,6 +68,9 @@ class Result:
     def __post_init__(self):
         s = self.snapshots
         self.a, self.adot, self.b, self.bdot, self.F = s.a, s.adot, s.b, s.bdot, s.F
+        # the body: speed (down), vertex depth below the undisturbed surface (negative
+        # before contact), acceleration dV/dt and the added mass of the wetted disc
+        self.V, self.z, self.acc, self.m_added = s.V, s.z, s.acc, s.m_added
         self.stage = np.asarray(s.stage, dtype=int)
         star = self.solver.t_star
         self.t_star = None if star is None else star * self.cone.T_sc
@@ -77,6 +81,14 @@ class Result:
     @property
     def tables(self):
         return self.solver.tables
+
+    @property
+    def P_e(self) -> np.ndarray:
+        """Momentum of the shell's elastic motion relative to the body [kg m/s], downward
+        positive: -rho_s h int w_t dS = -rho_s h 2 pi R^2 sum_n b'_n int_0^1 psi_n r dr (M18)."""
+        cone = self.cone
+        P = loads.psi_moments(self.tables.modes, np.array([1.0]))[0]
+        return -cone.rho_s * cone.h * 2 * np.pi * cone.R**2 * (self.bdot @ P)
 
     # ----------------------------------------------------------- structure
 
@@ -129,4 +141,5 @@ class Result:
 
     def as_dict(self) -> dict:
         return {"t": self.t, "a": self.a, "adot": self.adot, "b": self.b, "stage": self.stage,
-                "F": self.F}
+                "F": self.F, "V": self.V, "z": self.z, "acc": self.acc,
+                "m_added": self.m_added}

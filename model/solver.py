@@ -24,7 +24,9 @@ from .core.cone import Cone
 from .core.tables import N_MAX, get_tables
 from .dynamics import loads
 from .dynamics.impact import ImpactSystem
-from .dynamics.penetration import Penetration
+from .dynamics.motion import ConstantSpeed, Motion
+from .dynamics.penetration import penetration
+from .dynamics.rigid import rigid_contact_end, rigid_motion
 from .dynamics.wagner import WagnerBreakdown
 from .integrate import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options, make_stepper
 
@@ -42,15 +44,19 @@ class SolverError(ArithmeticError):
 class Snapshot:
     """The state at one instant in SI units; `dimless` keeps the paper's variables."""
 
-    __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "dimless")
+    __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z",
+                 "acc", "m_added", "dimless")
 
 
 class States(Sequence):
-    """The states at K instants, as arrays: t, stage, a, adot, F, B_sing (K,) and b, bdot,
-    bddot (K, N) in SI units, `dimless` the same in the paper's scales (with K b / alpha);
-    indexing gives one Snapshot."""
+    """The states at K instants, as arrays: t, stage (0 before contact, 1 impact, 2
+    penetration), a, adot, F, B_sing, V (body speed, down), z (vertex depth below the
+    undisturbed surface), acc (dV/dt), m_added (K,) and b, bdot, bddot (K, N) in SI units,
+    `dimless` the same in the paper's scales (with K b / alpha); indexing gives one
+    Snapshot."""
 
-    FIELDS = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing")
+    FIELDS = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z", "acc",
+              "m_added")
 
     def __init__(self, cone: Cone, gamma: float, dimless: dict):
         d = self.dimless = dimless
@@ -60,7 +66,10 @@ class States(Sequence):
         self.t, self.a, self.adot = d["t"] * T_sc, d["a"] * R, d["adot"] * R / T_sc
         self.b, self.bdot, self.bddot = d["b"] * cone.w_scale, d["bdot"] * V, d["bddot"] * V / T_sc
         self.B_sing = d["B"]
-        self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"]) * cone.F_scale
+        self.V, self.z, self.acc = d["v"] * V, d["z"] * cone.w_scale, d["vdot"] * V / T_sc
+        self.m_added = loads.added_mass(d["a"]) * (d["stage"] > 0) * cone.rho * R**3
+        self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"],
+                             None if d.get("moving") is None else d["vdot"]) * cone.F_scale
 
     def __len__(self):
         return len(self.t)
@@ -73,6 +82,8 @@ class States(Sequence):
             float(self.F[i])
         s.stage, s.B_sing = int(self.stage[i]), float(self.B_sing[i])
         s.b, s.bdot, s.bddot = self.b[i], self.bdot[i], self.bddot[i]
+        s.V, s.z, s.acc, s.m_added = float(self.V[i]), float(self.z[i]), float(self.acc[i]), \
+            float(self.m_added[i])
         d = self.dimless
         s.dimless = {"t": float(d["t"][i]), "a": float(d["a"][i]), "adot": float(d["adot"][i]),
                      "b": d["b"][i], "bdot": d["bdot"][i], "bddot": d["bddot"][i],
@@ -80,10 +91,12 @@ class States(Sequence):
         return s
 
     @staticmethod
-    def join(parts: list, cone: Cone, gamma: float) -> "States":
+    def join(parts: list, cone: Cone, gamma: float, moving: bool) -> "States":
         """The states of consecutive pieces (dicts of dimensionless arrays) as one."""
-        keys = parts[0].keys()
-        return States(cone, gamma, {k: np.concatenate([p[k] for p in parts]) for k in keys})
+        keys = [k for k in parts[0] if k != "moving"]
+        d = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+        d["moving"] = True if moving else None
+        return States(cone, gamma, d)
 
 
 def _counter(name):
@@ -108,9 +121,14 @@ class Solver:
 
     def __init__(self, cone: Cone, n_modes: int = 20, method: str = DEFAULT_METHOD,
                  rtol: float = DEFAULT_RTOL, atol: float | None = None, da: float = 1e-4,
-                 model: str = "shell"):
+                 model: str = "shell", motion: Motion | None = None, z0: float = 0.0):
         if not isinstance(cone, Cone):
             raise TypeError(f"cone must be a model.Cone, got {type(cone).__name__}")
+        if motion is None:
+            motion = ConstantSpeed()
+        if not isinstance(motion, Motion):
+            raise TypeError("motion must be model.ConstantSpeed(), model.PrescribedSpeed(...) "
+                            f"or model.FreeDrop(...), got {type(motion).__name__}")
         self.n_modes = check_positive_int("n_modes", n_modes, 1, N_MAX)
         if not isinstance(method, str) or method not in METHODS:
             raise ValueError(f"method must be one of {sorted(METHODS)}, got {method!r}")
@@ -121,19 +139,24 @@ class Solver:
         self.tables = get_tables(self.n_modes, cone.nu)
         self.delta = 0.0 if model == "plate" else cone.delta
         self.alpha, self.gamma = cone.alpha, cone.gamma
-        self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta)
+        self.motion = motion.bind(cone, z0)
+        self.moving = self.motion.varies
+        self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta,
+                                   self.motion)
         self.closed_form = model in ("quasistatic", "rigid")
         self.t_star = None                   # end of the impact stage (dimensionless)
         self.stepper = None
+        t_c = self.motion.t_contact          # first contact (dimensionless), 0 if z0 = 0
         if self.closed_form:
             self.method = "closed-form"
-            self.t_star = math.pi / 4                  # rigid-cone wetting time
+            self.t_star = rigid_contact_end(self.motion)        # rigid-cone wetting time
         else:
-            self.stepper = make_stepper(method, self.system, np.zeros(2 * self.n_modes),
+            self.stepper = make_stepper(method, self.system,
+                                        self.system.initial_state(t_c, self.motion.v_contact),
                                         **options)
         self.step = None                     # the last accepted step (dense output)
-        self.t_step_start = 0.0              # dimensionless time at the last step's start
-        self.t_step_end = 0.0                # dimensionless time reached by the steps
+        self.t_step_start = t_c              # dimensionless time at the last step's start
+        self.t_step_end = t_c                # dimensionless time reached by the steps
         self.penetration = None
         self.status = "running"
         self.message = ""
@@ -174,15 +197,18 @@ class Solver:
             raise SolverError(f"the solver failed earlier: {self.message}")
         tau = t / self.cone.T_sc
         if self.closed_form or len(tau) == 0:
-            return States(self.cone, self.gamma, self._closed_form_states(tau))
+            return States.join([self._closed_form_states(tau)], self.cone, self.gamma,
+                               self.moving)
         if self.step is not None and tau[0] < self.t_step_start * (1 - 1e-14):
             raise ValueError(f"t = {float(t[0])} s lies before the last step (t >= "
                              f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
                              "forward; restore a saved state or create a new Solver to go back")
-        # Step through the times; `groups` remembers, per step that covers some of them, the
-        # step, t at its two ends (a step starts where the last one ended, at t_step_start)
-        # and the slice of times it covers; the times from i on lie in the penetration stage.
-        groups, i = [], 0
+        # Before contact: the body moves alone. Then step through the times; `groups`
+        # remembers, per step that covers some of them, the step, t at its two ends (a step
+        # starts where the last one ended, at t_step_start) and the slice of times it covers;
+        # the times from i on lie in the penetration stage.
+        i0 = int(np.searchsorted(tau, self.motion.t_contact, side="left"))
+        groups, i = [], i0
         while i < len(tau):
             self._step_until(float(tau[i]))
             if self.penetration is None:                 # tau[i] <= t_step_end
@@ -194,9 +220,11 @@ class Solver:
             i = j
             if self.penetration is not None:
                 break
-        parts = [self._impact_states(tau[c], groups, c) for c in self._chunks(i)]
+        parts = [self._air_states(tau[:i0])] if i0 else []
+        parts += [self._impact_states(tau[i0:i][c], groups, i0 + c.start)
+                  for c in self._chunks(i - i0)]
         parts += [self._penetration_states(tau[i:][c]) for c in self._chunks(len(tau) - i)]
-        return States.join(parts, self.cone, self.gamma)
+        return States.join(parts, self.cone, self.gamma, self.moving)
 
     def _step_until(self, tau: float):
         """Take steps until the last one covers tau (t_step_end >= tau) or the impact stage is
@@ -235,8 +263,9 @@ class Solver:
         if step.a1 >= 1.0:
             k = self.system.kinematics(np.array([1.0]), step.y1[None])
             self.t_star = t1
-            self.penetration = Penetration(self.tables, self.alpha, self.gamma, self.delta,
-                                           t1, k.b[0], k.bdot[0])
+            self.penetration = penetration(self.tables, self.alpha, self.gamma, self.delta,
+                                           t1, k.b[0], k.bdot[0], np.ravel(k.v)[0],
+                                           k.z[0], self.system.motion)
 
     def _diagnose(self, exc):
         """The stepper gave up (step-size underflow): near a vanishing term of (3.37) that is
@@ -265,7 +294,7 @@ class Solver:
         stays inside the bracket, false position on the bracket otherwise (bisection if that
         stalls too). A time stops on its own residual, step and bracket, so its result does
         not depend on the other times sampled with it."""
-        N, K = self.n_modes, len(tau)
+        K = len(tau)
         lo, hi, g_lo, g_hi = (np.empty(K) for _ in range(4))
         steps, starts = [], []
         for step, t0, t1, i, j in groups:
@@ -293,7 +322,7 @@ class Solver:
             x = np.where((x > lo_k) & (x < hi_k), x,
                          np.where((fp > lo_k) & (fp < hi_k), fp, 0.5 * (lo_k + hi_k)))
             Yx = dense(act, x)
-            g = self.system.time(x, Yx[:, :N]) - tau[act]                    # (3.20)
+            g = self.system.time(x, Yx) - tau[act]                               # (3.20)
             a[act], Y[act] = x, Yx
             below, above = g < 0, g > 0
             lo[act[below]], g_lo[act[below]] = x[below], g[below]
@@ -313,40 +342,68 @@ class Solver:
         size = max(1, 4_000_000 // (3 * N * N + 128 * N + 512))
         return [slice(i, min(i + size, K)) for i in range(0, K, size)]
 
-    def _impact_states(self, tau: np.ndarray, groups: list, chunk: slice) -> dict:
-        N = self.n_modes
-        a, Y = self._wetted_radii(tau, groups, chunk.start)
+    def _impact_states(self, tau: np.ndarray, groups: list, start: int) -> dict:
+        N, K = self.n_modes, len(tau)
+        a, Y = self._wetted_radii(tau, groups, start)
         k = self.system.kinematics(a, Y, accel=True)
-        return {"stage": np.ones(len(tau), dtype=int), "t": tau, "a": a, "adot": k.adot,
+        return {"stage": np.ones(K, dtype=int), "t": tau, "a": a, "adot": k.adot,
                 "b": Y[:, :N], "bdot": k.bdot, "bddot": k.bddot, "f": k.f,
                 "B": loads.singular_coefficient(a, k.adot, k.num),                  # (3.40)
-                "K_alpha_b": k.K_alpha_b}
+                "K_alpha_b": k.K_alpha_b, "v": np.broadcast_to(k.v, (K,)),
+                "vdot": np.broadcast_to(k.vdot, (K,)), "z": k.z}
 
     def _penetration_states(self, tau: np.ndarray) -> dict:
         K = len(tau)
         b, bdot, bddot = self.penetration.states(tau)
+        v, vdot, z = self.penetration.body(tau)
         return {"stage": np.full(K, 2), "t": tau, "a": np.ones(K), "adot": np.zeros(K),
                 "b": b, "bdot": bdot, "bddot": bddot,
                 "f": np.broadcast_to(self.tables.hydro.f1, (K, self.n_modes)),
-                "B": np.zeros(K), "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0]}
+                "B": np.zeros(K), "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0],
+                "v": v, "vdot": vdot, "z": z}
+
+    def _air_states(self, tau: np.ndarray) -> dict:
+        """Before first contact: the body alone (a = 0, no load, the shell at rest)."""
+        K, N, m = len(tau), self.n_modes, self.motion
+        zero = np.zeros((K, N))
+        if m.kind == "constant":
+            v, vdot, z = np.ones(K), np.zeros(K), tau - m.z0
+        elif m.kind == "free":
+            v, vdot, z = 1.0 + m.G * tau, np.full(K, m.G), -m.z0 + tau + m.G * tau**2 / 2
+        else:
+            v, vdot, _, Z = m.speed(tau)
+            z = Z - m.z0
+        return {"stage": np.zeros(K, dtype=int), "t": tau, "a": np.zeros(K),
+                "adot": np.zeros(K), "b": zero, "bdot": zero, "bddot": zero, "f": zero,
+                "B": np.zeros(K), "K_alpha_b": zero, "v": v, "vdot": vdot, "z": z}
 
     def _closed_form_states(self, tau: np.ndarray) -> dict:
-        """Rigid cone a = 4t/pi, B = 8a/pi^2 (3.43); quasi-static b under that load; a = R
-        and no load from t = pi/4 on."""
+        """The rigid cone's motion and wetted radius (dynamics/rigid.py), B (3.43) and, for
+        the quasi-static model, the static b under that load; a = R from t* on."""
+        i0 = int(np.searchsorted(tau, self.motion.t_contact, side="left"))
+        parts = [self._air_states(tau[:i0])] if i0 else []
+        tau = tau[i0:]
         K, N = len(tau), self.n_modes
-        impact = tau < math.pi / 4
-        a = np.where(impact, loads.rigid_wetted_radius(tau), 1.0)
-        b = np.zeros((K, N))
-        if self.model == "quasistatic" and K:
-            b = loads.quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a) * \
-                impact[:, None]
+        r = rigid_motion(self.motion, tau)
+        a = r["a"]
+        impact = a < 1.0
         zero = np.zeros((K, N))
+        if self.model == "quasistatic" and K:
+            b = loads.quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a,
+                                     r["B"] if self.moving else None,
+                                     r["vdot"] if self.moving else None,
+                                     self.system.P if self.moving else None)
+            b = b * (impact[:, None] if not self.moving else 1.0)
+        else:
+            b = zero
         f = self.tables.hydro.f(a) if K else zero
-        return {"stage": np.where(impact, 1, 2), "t": tau, "a": a,
-                "adot": np.where(impact, loads.RIGID_ADOT, 0.0), "b": b, "bdot": zero,
-                "bddot": zero, "f": f,
-                "B": np.where(impact, loads.rigid_singular_coefficient(a), 0.0),
-                "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0]}
+        parts.append({"stage": np.where(impact, 1, 2), "t": tau, "a": a, "adot": r["adot"],
+                      "b": b, "bdot": zero, "bddot": zero, "f": f, "B": r["B"],
+                      "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0],
+                      "v": r["v"], "vdot": r["vdot"], "z": r["z"]})
+        if len(parts) == 1:
+            return parts[0]
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     # ------------------------------------------------------------ structure
     def strain_operators(self, x_rel) -> dict:

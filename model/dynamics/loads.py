@@ -17,7 +17,7 @@ import math
 import numpy as np
 from scipy import special
 
-__all__ = ["singular_coefficient", "force", "rigid_wetted_radius", "RIGID_ADOT",
+__all__ = ["singular_coefficient", "force", "added_mass", "rigid_wetted_radius", "RIGID_ADOT",
            "rigid_singular_coefficient", "quasi_static_b", "pressure_modes", "pressure",
            "psi_moments", "force_series"]
 
@@ -29,9 +29,17 @@ def singular_coefficient(a, adot, num):
     return (2.0 / math.pi) * a * adot * num
 
 
-def force(a, B, bddot, f):
-    """F = 2 pi (a B + b'' . f(a)): a, B (...), b'' and f (..., N)."""
-    return 2.0 * math.pi * (a * B + (bddot * f).sum(axis=-1))
+def force(a, B, bddot, f, vdot=None):
+    """F = 2 pi (a B + b'' . f(a)) (+ m_a(a) v' with motion, (M12)): a, B, v' (...), b'' and
+    f (..., N)."""
+    F = 2.0 * math.pi * (a * B + (bddot * f).sum(axis=-1))
+    return F if vdot is None else F + added_mass(a) * vdot
+
+
+def added_mass(a):
+    """m_a = 4 a^3 / 3, the added mass of the wetted disc of radius a in a half-space, in
+    units of rho R^3 (M10)."""
+    return (4.0 / 3.0) * np.asarray(a, dtype=float) ** 3
 
 
 def rigid_wetted_radius(t):
@@ -44,14 +52,24 @@ def rigid_singular_coefficient(a):
     return 8.0 * np.asarray(a, dtype=float) / math.pi**2
 
 
-def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a) -> np.ndarray:
+def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a, B=None, vdot=None,
+                   P=None) -> np.ndarray:
     """Static modal amplitudes under the rigid cone's pressure at wetted radius a:
-    (D + delta T) b = alpha gamma p_n, p_n = int p^(R) psi_n r dr = (8 a^2 / pi^2) Q_n(a);
-    shape (*a.shape, N)."""
+    (D + delta T) b = alpha gamma p_n, p_n = int p^(R) psi_n r dr = (8 a^2 / pi^2) Q_n(a) at
+    constant speed; with motion (B, v' and P = int psi r dr given) p_n = a B Q_n - v' f_n
+    (the singular load and the added-mass pressure) plus the frame's inertia alpha v' P
+    (M5); shape (*a.shape, N)."""
     a = np.asarray(a, dtype=float)
-    p_n = (8.0 * a[..., None] ** 2 / math.pi**2) * tables.hydro.Q(a)
-    flat = p_n.reshape(-1, tables.n_modes)
-    return np.linalg.solve(tables.K(delta), alpha * gamma * flat.T).T.reshape(p_n.shape)
+    if B is None:
+        p_n = (8.0 * a[..., None] ** 2 / math.pi**2) * tables.hydro.Q(a)
+        load = alpha * gamma * p_n
+    else:
+        Q, _, _, f = tables.hydro.at(a)
+        vdot = np.asarray(vdot, dtype=float)[..., None]
+        load = alpha * gamma * ((a * np.asarray(B))[..., None] * Q - vdot * f) + \
+            alpha * vdot * P
+    flat = load.reshape(-1, tables.n_modes)
+    return np.linalg.solve(tables.K(delta), flat.T).T.reshape(load.shape)
 
 
 def pressure_modes(bddot, K_alpha_b, gamma: float):

@@ -3,6 +3,8 @@
     t(a) = pi a / 4 + b . Q(a)                                        (3.20)
     da/dt = num / den,  num = 1 - Q(a) . db/dt,  den = pi/4 + Q'(a) . b   (3.37)
 
+With motion the same functions give the depth z(a) (M8) and num = v - Q . b' (M9).
+
 Each formula is written once, here, batched over leading axes (one point is a batch of one).
 The compiled kernel (model/integrate/radau_kernel.c, `wagner`) mirrors `contact_speed`;
 tests/test_kernel.py compares the two.
@@ -35,10 +37,11 @@ def wagner_time(a, b, Q):
     return 0.25 * math.pi * np.asarray(a) + (b * Q).sum(axis=-1)
 
 
-def contact_speed(b, bdot, Q, dQ):
-    """The numerator 1 - Q . b' and the denominator pi/4 + Q' . b of da/dt (3.37), each of
+def contact_speed(b, bdot, Q, dQ, v=1.0):
+    """The numerator v - Q . b' and the denominator pi/4 + Q' . b of da/dt (3.37) (v = 1 at
+    the paper's constant speed, the body's speed in its units with motion, (M9)), each of
     shape (...) for b, b', Q, Q' of shape (..., N)."""
-    return 1.0 - (Q * bdot).sum(axis=-1), 0.25 * math.pi + (dQ * b).sum(axis=-1)
+    return v - (Q * bdot).sum(axis=-1), 0.25 * math.pi + (dQ * b).sum(axis=-1)
 
 
 def holds(num, den):

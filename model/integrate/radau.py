@@ -253,7 +253,8 @@ def backend_for(system, k: dict, kind: str = "auto"):
     """kind "auto": the compiled backend where the kernel is available and the system can be
     compiled (it offers compiled_inputs and jacobian_parts), numpy otherwise; "numpy":
     numpy."""
-    if kind == "auto" and hasattr(system, "compiled_inputs") and kernel.available():
+    if kind == "auto" and getattr(system, "compiled_inputs", lambda: None)() is not None \
+            and kernel.available():
         return CompiledBackend(system, k)
     return NumpyBackend(system, k)
 
@@ -291,13 +292,14 @@ class RadauIIA(Stepper):
         self.rtol_requested = rtol
         self.rtol = rtol = min(rtol, max_rtol)
         self.hold_after_rejection, self.cold_restart = hold_after_rejection, cold_restart
-        # Absolute floors per block: rtol times the expected size of b and q over the run
-        # (or the caller's atol for both), see scale.
+        # Absolute floors per block (b, q, then each extra unknown): rtol times the expected
+        # size of the block over the run (or the caller's atol for all), see scale.
+        self.blocks = getattr(system, "blocks", None) or [slice(0, len(self.y) // 2),
+                                                          slice(len(self.y) // 2, len(self.y))]
         if atol is None:
-            b_typ, q_typ = system.typical_scales()
-            self.atol_blocks = (rtol * max(b_typ, 1e-12), rtol * max(q_typ, 1e-12))
+            self.atol_blocks = tuple(rtol * max(x, 1e-12) for x in system.typical_scales())
         else:
-            self.atol_blocks = (atol, atol)
+            self.atol_blocks = (atol,) * len(self.blocks)
         self.end = self.backend.end_point(0.0, self.y)
         self.f = self.end.slope
         self.nfev = 1
@@ -425,17 +427,16 @@ class RadauIIA(Stepper):
         return step
 
     def scale(self, y0, y1):
-        """Error scale per block (b, then q): rtol times the block's largest entry.
+        """Error scale per block (b, q, then each extra unknown): rtol times the block's
+        largest entry.
 
         Component-wise scaling would make the tiny high-mode amplitudes set the step and
         force every free oscillation of mode N to be resolved, although they weigh nothing
         in w, F or a; a norm-wise scale per block asks for what the outputs need."""
-        n = self.n // 2
-        sb = max(np.abs(y0[:n]).max(), np.abs(y1[:n]).max())
-        sq = max(np.abs(y0[n:]).max(), np.abs(y1[n:]).max())
         scale = np.empty(self.n)
-        scale[:n] = max(self.atol_blocks[0], self.rtol * sb)
-        scale[n:] = max(self.atol_blocks[1], self.rtol * sq)
+        for block, atol in zip(self.blocks, self.atol_blocks, strict=True):
+            top = max(np.abs(y0[block]).max(), np.abs(y1[block]).max())
+            scale[block] = max(atol, self.rtol * top)
         return scale
 
     def extrapolate(self, h):

@@ -1,0 +1,316 @@
+"""The motion of the cone (docs/physics.md, "Entry motion", (M1)-(M19)): constant speed (the
+paper), a prescribed speed V(t), or a free drop of a body of mass M under gravity.
+
+The paper's scales stay those of the reference speed V0 = cone.V: time T_sc = R sin(beta)/V0,
+speed V0, depth R sin(beta); v = V/V0, z = depth of the vertex below the undisturbed surface
+(negative before contact), G = g T_sc / V0, mu = M / (rho R^3).
+
+The public classes hold SI inputs; `bind(cone, z0)` gives the dimensionless `BoundMotion`
+the solver integrates with:
+* "constant": v = 1, no extra unknown (the paper; the solver's path is unchanged);
+* "prescribed": v(t), v'(t) and the depth Z(t) = int v from a piecewise polynomial in t (a
+  cubic spline of the samples, or cubic Hermite pieces of a callable, built as far as the
+  solver asks);
+* "free": v is an unknown of the equations; the body equation is (M14).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.checks import check_finite_positive, check_real, real_array
+
+__all__ = ["Motion", "ConstantSpeed", "PrescribedSpeed", "FreeDrop", "InputSpeed",
+           "BoundMotion", "MotionError"]
+
+
+class MotionError(ValueError):
+    """The motion cannot give what the solver needs (e.g. past its last sample)."""
+
+
+class Motion:
+    """Base of the entry motions; `bind` makes the dimensionless form for one cone."""
+
+    kind = "constant"
+
+    def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class ConstantSpeed(Motion):
+    """The paper's motion: the cone enters at the constant speed cone.V."""
+
+    kind = "constant"
+
+    def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
+        return BoundMotion(self, cone, z0)
+
+
+@dataclass(frozen=True)
+class FreeDrop(Motion):
+    """A free drop: the whole body (frame and shell) of mass `mass` [kg] falls under gravity
+    `g` [m/s2] and the water decelerates it; its speed at t = 0 is cone.V."""
+
+    mass: float
+    """mass of the whole body, frame and shell [kg], > 0"""
+    g: float = 9.81
+    """gravity [m/s2], >= 0"""
+
+    kind = "free"
+
+    def __post_init__(self):
+        object.__setattr__(self, "mass", check_finite_positive("mass", self.mass, "kg"))
+        g = check_real("g", self.g, ">= 0 m/s2")
+        if not (math.isfinite(g) and g >= 0.0):
+            raise ValueError(f"g must be finite and >= 0 m/s2, got {self.g!r}")
+        object.__setattr__(self, "g", g)
+
+    def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
+        m = BoundMotion(self, cone, z0)
+        m.mu = self.mass / (cone.rho * cone.R**3)
+        m.G = self.g * cone.T_sc / cone.V
+        shell = cone.rho_s * cone.h * math.pi * cone.R**2
+        if self.mass <= shell:
+            raise ValueError(f"mass must exceed the shell's own mass rho_s h pi R^2 = "
+                             f"{shell:.6g} kg (the body is frame and shell), got "
+                             f"{self.mass!r} kg")
+        if m.G > 0:
+            m.t_contact = (math.sqrt(1.0 + 2.0 * m.G * m.z0) - 1.0) / m.G
+        else:
+            m.t_contact = m.z0
+        m.v_contact = 1.0 + m.G * m.t_contact
+        return m
+
+
+class PrescribedSpeed(Motion):
+    """A prescribed speed V(t) [m/s] (downward positive): samples `t` [s] and `V` [m/s]
+    interpolated by a cubic spline (smooth with its derivative), or a callable `V(t)` with
+    an optional derivative `dVdt(t)` [m/s2] (central differences otherwise), sampled in
+    cubic Hermite pieces of `step` [s] (default T_sc / 200) as far as the solver asks.
+
+    The samples must cover the run: asking past the last one is an error. Before contact
+    the body follows the prescribed speed and the shell is at rest relative to it."""
+
+    kind = "prescribed"
+
+    def __init__(self, t=None, V=None, dVdt=None, step: float | None = None):
+        if callable(t) and V is None:
+            t, V = None, t
+        self.step = None if step is None else check_finite_positive("step", step, "s")
+        if callable(V):
+            if t is not None:
+                raise TypeError("PrescribedSpeed takes samples (t, V) or a callable V(t), "
+                                "not both")
+            if dVdt is not None and not callable(dVdt):
+                raise TypeError("dVdt must be a callable dVdt(t) [m/s2] or None")
+            self.function, self.derivative, self.samples = V, dVdt, None
+            return
+        if t is None or V is None:
+            raise TypeError("PrescribedSpeed needs the samples t [s] and V [m/s], or a "
+                            "callable V(t)")
+        t = real_array("t", t, "(sample times in s)")
+        V = real_array("V", V, "(speeds in m/s)")
+        if t.ndim != 1 or V.shape != t.shape or len(t) < 2:
+            raise ValueError(f"t and V must be 1-D arrays of the same length >= 2, got shapes "
+                             f"{t.shape} and {V.shape}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(V))):
+            raise ValueError("t and V must be finite")
+        if np.any(np.diff(t) <= 0):
+            raise ValueError("t must increase strictly")
+        if t[0] > 0:
+            raise ValueError(f"the samples must start at t <= 0 s, got t[0] = {t[0]!r} s")
+        if dVdt is not None:
+            raise TypeError("dVdt goes with a callable V(t); samples are differentiated by "
+                            "their spline")
+        self.samples = (t, V)
+        self.function = self.derivative = None
+
+    def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
+        m = BoundMotion(self, cone, z0)
+        T, V0 = cone.T_sc, cone.V
+        if self.samples is not None:
+            from scipy.interpolate import CubicSpline
+            t, V = self.samples
+            m.pieces = Pieces.from_ppoly(CubicSpline(t / T, V / V0, bc_type="not-a-knot"))
+        else:
+            f, df = self.function, self.derivative
+            h = (self.step if self.step is not None else T / 200.0) / T
+            m.pieces = Pieces.growing(lambda tau: _call(f, "V", tau * T) / V0,
+                                      None if df is None else
+                                      (lambda tau: _call(df, "dVdt", tau * T) * T / V0), h)
+        m.locate_contact()
+        return m
+
+
+def _call(fn, name, t):
+    value = fn(t)
+    value = check_real(f"{name}({t!r})", value)
+    if not math.isfinite(value):
+        raise MotionError(f"the prescribed {name}(t) is {value!r} at t = {t!r} s")
+    return value
+
+
+class InputSpeed(Motion):
+    """The speed comes in from outside step by step (the FMU's `motion = input`): `extend`
+    adds the next communication interval."""
+
+    kind = "prescribed"
+
+    def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
+        m = BoundMotion(self, cone, z0)
+        m.pieces = Pieces([0.0], np.zeros((0, 4)))
+        return m
+
+
+@dataclass
+class Pieces:
+    """v(t) as a piecewise cubic in the local time s = t - t_i of each piece
+    [t_i, t_{i+1}]: v = c0 + c1 s + c2 s^2 + c3 s^3 (dimensionless). The depth Z(t) = int_0^t
+    v counts from t = 0; `grow` extends the pieces on demand."""
+
+    breaks: list
+    coef: np.ndarray                      # (pieces, 4): c0..c3
+    grow: object = None                   # callable(t_end) adding pieces, or None
+    Z_breaks: list = field(default_factory=list)
+
+    def __post_init__(self):
+        self.coef = np.asarray(self.coef, dtype=float).reshape(-1, 4)
+        self._refresh()
+
+    def _refresh(self):
+        """Z at the breaks (exact integrals of the cubics); the first break is Z = 0 at t = 0
+        if the pieces start before 0 (the integral is shifted so that Z(0) = 0)."""
+        z = [0.0]
+        for i, c in enumerate(self.coef):
+            h = self.breaks[i + 1] - self.breaks[i]
+            z.append(z[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3 + c[3] * h**4 / 4)
+        self.Z_breaks = z
+        self._Z0 = 0.0
+        if len(self.coef) and self.breaks[0] < 0.0 <= self.breaks[-1]:
+            self._Z0 = self._integral(0.0)
+
+    @classmethod
+    def from_ppoly(cls, pp):
+        c = pp.c[::-1].T                           # scipy: highest power first
+        return cls(list(pp.x), c)
+
+    @classmethod
+    def growing(cls, v, vdot, h):
+        """Cubic Hermite pieces of length h from v(t) and v'(t) (central differences of v
+        if vdot is None), added as far as asked."""
+        def deriv(t):
+            if vdot is not None:
+                return vdot(t)
+            d = 1e-4 * h
+            return (v(t + d) - v(t - d)) / (2 * d)
+
+        p = cls([0.0], np.zeros((0, 4)))
+
+        def grow(t_end):
+            while p.breaks[-1] <= t_end:
+                t0 = p.breaks[-1]
+                t1 = t0 + h
+                y0, y1, d0, d1 = v(t0), v(t1), deriv(t0), deriv(t1)
+                c2 = (3 * (y1 - y0) / h - 2 * d0 - d1) / h
+                c3 = (d0 + d1 - 2 * (y1 - y0) / h) / h**2
+                p.append(t1, [y0, d0, c2, c3])
+        p.grow = grow
+        return p
+
+    def append(self, t_end: float, c) -> None:
+        """One more piece up to t_end with coefficients c (c0..c3)."""
+        if not t_end > self.breaks[-1]:
+            raise MotionError(f"a piece must end after t = {self.breaks[-1]!r}")
+        h = t_end - self.breaks[-1]
+        c = np.asarray(c, dtype=float)
+        self.coef = np.vstack([self.coef, c[None]])
+        self.breaks.append(float(t_end))
+        self.Z_breaks.append(self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3
+                             + c[3] * h**4 / 4)
+
+    @property
+    def end(self) -> float:
+        return self.breaks[-1]
+
+    def ensure(self, t: float) -> None:
+        if t > self.breaks[-1] or (len(self.coef) == 0 and self.grow is not None):
+            if self.grow is None:
+                raise MotionError(f"the prescribed speed is known up to t = {self.breaks[-1]!r} "
+                                  f"(in units of T_sc), asked for t = {t!r}")
+            self.grow(t)
+
+    def index(self, t):
+        t = np.asarray(t, dtype=float)
+        self.ensure(float(np.max(t)) if t.size else 0.0)
+        b = np.asarray(self.breaks)
+        return np.clip(np.searchsorted(b, t, side="right") - 1, 0, len(b) - 2)
+
+    def values(self, t):
+        """v, v', v'' and Z at the times t (arrays of t's shape)."""
+        t = np.asarray(t, dtype=float)
+        i = self.index(t)
+        s = t - np.asarray(self.breaks)[i]
+        c0, c1, c2, c3 = self.coef[i].T
+        v = c0 + s * (c1 + s * (c2 + s * c3))
+        vd = c1 + s * (2 * c2 + s * 3 * c3)
+        vdd = 2 * c2 + 6 * c3 * s
+        Z = np.asarray(self.Z_breaks)[i] + s * (c0 + s * (c1 / 2 + s * (c2 / 3 + s * c3 / 4)))
+        return v, vd, vdd, Z - self._Z0
+
+    def _integral(self, t):
+        i = int(self.index(t))
+        s = t - self.breaks[i]
+        c0, c1, c2, c3 = self.coef[i]
+        return self.Z_breaks[i] + s * (c0 + s * (c1 / 2 + s * (c2 / 3 + s * c3 / 4)))
+
+
+class BoundMotion:
+    """A motion in the paper's scales for one cone (see the module docstring). Attributes:
+    kind, z0 (the vertex's initial height / (R sin beta)), t_contact, v_contact, mu, G and,
+    for a prescribed speed, `pieces`. The shell's own weight is neglected (as in the paper):
+    its static sag is 4e-5 of the dynamic deflection of case 1 (docs/physics.md)."""
+
+    def __init__(self, motion: Motion, cone, z0: float):
+        self.motion, self.kind = motion, motion.kind
+        z0 = check_real("z0", z0, ">= 0 m")
+        if not (math.isfinite(z0) and z0 >= 0.0):
+            raise ValueError(f"z0 must be a finite height >= 0 m, got {z0!r}")
+        self.z0 = z0 / (cone.R * math.sin(cone.beta))
+        self.mu = math.inf
+        self.G = 0.0
+        self.t_contact, self.v_contact = self.z0, 1.0
+        self.pieces = None
+
+    @property
+    def varies(self) -> bool:
+        return self.kind != "constant"
+
+    def locate_contact(self):
+        """t where the prescribed depth reaches z0 (Z(t) = z0, Z increasing while v > 0)."""
+        p = self.pieces
+        if self.z0 == 0.0:
+            self.t_contact = 0.0
+        else:
+            t = 0.0
+            step = max(self.z0, 1e-3)
+            while self.speed(t + step)[3] < self.z0:
+                t += step
+                if t > 1e6:
+                    raise MotionError("the prescribed motion never reaches the water surface")
+            lo, hi = t, t + step
+            for _ in range(200):
+                mid = 0.5 * (lo + hi)
+                if p.values(mid)[3] < self.z0:
+                    lo = mid
+                else:
+                    hi = mid
+            self.t_contact = hi
+        self.v_contact = float(self.speed(self.t_contact)[0])
+
+    def speed(self, t):
+        """v, v', v'', Z(t) at the times t for a prescribed speed."""
+        return self.pieces.values(t)

@@ -1,0 +1,314 @@
+"""Entry motion (issue 13): prescribed speed and free drop, against independent references.
+
+* limits: FreeDrop(mass -> oo, g = 0) and a constant PrescribedSpeed are the paper's
+  constant-speed entry (shell and rigid);
+* the rigid cone's free drop with g = 0 against the closed form of momentum conservation,
+  (M + m_a) V = M V0 with a = 4 z / (pi sin beta), hence M z + k z^4 / 4 = M V0 t, and its
+  peak deceleration where m_a = 2 M / 7;
+* a very stiff shell in free drop tends to that rigid closed form;
+* the impulse balance M (V(t) - V0) + P_e(t) = M g t - int F dt for the elastic cone, with
+  P_e integrated here from the plate modes (not the code's moment formula);
+* a prescribed variable speed against an integration in time t written here from the
+  equations (docs/physics.md (M6)-(M9)), not the code's integration in a;
+* first contact from a height z0, the penetration stage's energy, convergence in N and rtol,
+  bad inputs and a receding body.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy import integrate
+
+import model
+from model import Cone, FreeDrop, PrescribedSpeed
+
+CASE1 = Cone.case1()
+
+
+def _rel(x, y):
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    return float(np.abs(x - y).max() / np.abs(y).max())
+
+
+# ------------------------------------------------------------------------------- limits
+@pytest.mark.parametrize("kind", ["shell", "rigid"])
+@pytest.mark.parametrize("motion", [FreeDrop(1e12, g=0.0),
+                                    PrescribedSpeed([-1.0, 1.0], [CASE1.V, CASE1.V])],
+                         ids=["free-drop-1e12kg", "prescribed-constant"])
+def test_limits_reproduce_the_constant_speed_entry(kind, motion):
+    """Measured: 2e-9 or better on every output (the t-unknown of the motion systems is
+    integrated, t(a) of the constant-speed one exact; 1e-11 for the rigid model); asserted
+    1e-6 as the issue asks."""
+    t = np.linspace(0.0, 3 * CASE1.T_sc, 301)
+    ref = model.simulate(CASE1, 20, t_eval=t, model=kind)
+    got = model.simulate(CASE1, 20, t_eval=t, model=kind, motion=motion)
+    for name in ("a", "F", "V", "z"):
+        assert _rel(getattr(got, name), getattr(ref, name)) < 1e-6, name
+    if kind == "shell":
+        x = np.array([0.5, 0.95]) * CASE1.R
+        assert _rel(got.w(x), ref.w(x)) < 1e-6
+        for name in ("xx_outer", "tt_inner"):
+            assert _rel(got.strains(x)[name], ref.strains(x)[name]) < 1e-6, name
+    np.testing.assert_allclose(ref.V, CASE1.V, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ rigid closed forms
+def _rigid_free_drop_closed_form(cone, M, t):
+    """g = 0: (M + m_a(z)) V = M V0, m_a = 4 rho a^3 / 3 = k z^3 with a = 4 z/(pi sin beta),
+    so M z + k z^4 / 4 = M V0 t (z by Newton's method), V = M V0 / (M + k z^3),
+    F = -M dV/dt = 3 k z^2 V^3 M V0 ... written as F = 3 k z^2 V^2 M / (M + k z^3)."""
+    k = 4 * cone.rho / 3 * (4 / (math.pi * math.sin(cone.beta)))**3
+    z = np.array(t, float) * cone.V
+    for _ in range(50):
+        z -= (M * z + k * z**4 / 4 - M * cone.V * np.asarray(t)) / (M + k * z**3)
+    V = M * cone.V / (M + k * z**3)
+    F = 3 * k * z**2 * V**2 * M / (M + k * z**3)
+    return z, V, F, k
+
+
+def test_rigid_free_drop_is_momentum_conservation():
+    M = 5.0
+    T = CASE1.T_sc
+    t = np.linspace(0.02, 0.85, 12) * T
+    res = model.simulate(CASE1, 8, t_eval=t, model="rigid", motion=FreeDrop(M, g=0.0))
+    assert np.all(res.stage == 1)
+    z, V, F, k = _rigid_free_drop_closed_form(CASE1, M, t)
+    assert _rel(res.z, z) < 1e-6 and _rel(res.V, V) < 1e-6 and _rel(res.F, F) < 1e-6
+    np.testing.assert_allclose(res.a, 4 * z / (math.pi * math.sin(CASE1.beta)), rtol=1e-6)
+    np.testing.assert_allclose(res.m_added, k * z**3, rtol=1e-6)        # 4 rho a^3 / 3
+
+
+def test_peak_deceleration_where_the_added_mass_is_two_sevenths_of_the_mass():
+    """dF/dz = 0 for F = 3 k z^2 V^2 M/(M + k z^3), V = M V0/(M + k z^3): with u = k z^3/M,
+    F ~ z^2 / (1 + u)^3 and d/dz ln F = 2/z - 9 k z^2/(M + k z^3) = 0 gives u = 2/7, so the
+    deceleration (F = -M dV/dt) peaks where m_a = 2M/7 and V = 7 V0 / 9."""
+    M = 5.0
+    t = np.linspace(0.0, 1.0, 4001) * CASE1.T_sc
+    res = model.simulate(CASE1, 8, t_eval=t, model="rigid", motion=FreeDrop(M, g=0.0))
+    i = int(np.argmax(-res.acc))
+    assert 0 < i < len(t) - 1                                  # an interior maximum
+    assert abs(res.m_added[i] / M - 2 / 7) < 2e-3              # the sampling's resolution
+    assert abs(res.V[i] / CASE1.V - 7 / 9) < 1e-3
+    np.testing.assert_allclose(res.F, -M * res.acc, rtol=1e-9, atol=1e-9 * res.F.max())
+
+
+def test_a_stiff_shell_falls_like_the_rigid_cone():
+    """The elastic free drop with E x 1e3 and x 1e4: the impact stage's deviation from the
+    rigid closed form falls like alpha ~ 1/E (measured 6.2e-4 and 6.2e-5: a ratio of 10 per
+    decade of E)."""
+    M = 5.0
+    t = np.linspace(0.05, 0.8, 16) * CASE1.T_sc
+    z, V, F, _ = _rigid_free_drop_closed_form(CASE1, M, t)
+    dev = []
+    for factor in (1e3, 1e4):
+        stiff = CASE1.replace(E=CASE1.E * factor)
+        res = model.simulate(stiff, 12, t_eval=t, motion=FreeDrop(M, g=0.0), rtol=1e-10)
+        dev.append(max(_rel(res.V, V), _rel(res.F, F)))
+    assert dev[1] < 1e-4 and 7 < dev[0] / dev[1] < 14, dev
+
+
+# --------------------------------------------------------------------- impulse balance
+def _psi_moments_by_quadrature(tables):
+    """int_0^1 psi_n r dr by Gauss-Legendre quadrature of the plate modes."""
+    r, w = np.polynomial.legendre.leggauss(400)
+    r = 0.5 * (r + 1.0)
+    return (tables.modes.psi(r) * (0.5 * w * r)).sum(axis=1)
+
+
+@pytest.mark.parametrize("cone, M", [(CASE1, 5.0), (Cone.case2(12.0), 1500.0)],
+                         ids=["case1-5kg", "case2-1500kg"])
+def test_impulse_balance_of_the_elastic_free_drop(cone, M):
+    """M (V - V0) + P_e = M g t - int_0^t F dt through both stages, P_e = -rho_s h int w_t dS
+    from the modes by quadrature; int F dt by Simpson's rule on each stage (the force drops
+    at t*, so the grid stops just before it and starts again just after). Measured 5.4e-9
+    (case 1) and 2.2e-9 (case 2) of M V0, about the quadrature's error; asserted 1e-7. P_e
+    itself reaches 1.7e-2 and 8e-3 of M V0 (M = 5 and 1500 kg): kept, not negligible."""
+    g = 9.81
+    first = model.Solver(cone, 12, motion=FreeDrop(M, g=g), rtol=1e-10)
+    first.advance_to(1.5 * cone.T_sc)
+    t_star = first.t_star * cone.T_sc
+    t = np.concatenate([np.linspace(0.0, t_star * (1 - 1e-12), 3001),
+                        np.linspace(t_star * (1 + 1e-12), 3 * cone.T_sc, 3001)])
+    res = model.simulate(cone, 12, t_eval=t, motion=FreeDrop(M, g=g), rtol=1e-10)
+    assert np.all(res.stage[:3001] == 1) and np.all(res.stage[3001:] == 2)
+    P = _psi_moments_by_quadrature(res.tables)
+    P_e = -cone.rho_s * cone.h * 2 * np.pi * cone.R**2 * (res.bdot @ P)
+    impact = integrate.cumulative_simpson(res.F[:3001], x=t[:3001], initial=0.0)
+    after = integrate.cumulative_simpson(res.F[3001:], x=t[3001:], initial=0.0)
+    impulse = np.concatenate([impact, impact[-1] + after])
+    lhs = M * (res.V - cone.V) + P_e
+    rhs = M * g * t - impulse
+    assert np.abs(lhs - rhs).max() < 1e-7 * M * cone.V
+    np.testing.assert_allclose(res.P_e, P_e, rtol=1e-10, atol=1e-14)
+    # the shell's elastic momentum is not negligible against the body's change of momentum
+    assert np.abs(P_e).max() > 1e-3 * M * cone.V
+
+
+# ------------------------------------------------------ prescribed speed, independently
+def _integrate_in_time(cone, N, vfun, vdfun, t_eval):
+    """(b, q, a) in t from (M6), (M7) and (M9): db/dt = M^-1 (q - gamma v f(a)),
+    dq/dt = -K b / alpha + v' P, da/dt = (v - Q.b') / (pi/4 + Q'.b); then a = 1 and
+    db/dt = M(1)^-1 (q - gamma v f(1)). Returns a(t), b(t), z(t)."""
+    tab = model.get_tables(N, cone.nu)
+    K = tab.K(cone.delta) / cone.alpha
+    P = _psi_moments_by_quadrature(tab)
+    g = cone.gamma
+
+    def parts(a, y, t):
+        b, q = y[:N], y[N:2 * N]
+        Q, dQ, S, f = tab.hydro.at(min(a, 1.0))
+        bdot = np.linalg.solve(np.eye(N) + g * S, q - g * vfun(t) * f)
+        return b, bdot, Q, dQ
+
+    def impact(t, y):
+        a = y[-1]
+        b, bdot, Q, dQ = parts(a, y, t)
+        adot = (vfun(t) - Q @ bdot) / (np.pi / 4 + dQ @ b)
+        return np.concatenate([bdot, -K @ b + vdfun(t) * P, [adot]])
+
+    def full(t, y):
+        return y[-1] - 1.0
+    full.terminal, full.direction = True, 1
+    y0 = np.zeros(2 * N + 1)
+    first = integrate.solve_ivp(impact, (0.0, t_eval[-1]), y0, method="DOP853", rtol=1e-12,
+                                atol=1e-14, dense_output=True, events=full)
+    t_star = first.t_events[0][0]
+
+    def wet(t, y):
+        b, bdot, _, _ = parts(1.0, y, t)
+        return np.concatenate([bdot, -K @ b + vdfun(t) * P, [0.0]])
+    second = integrate.solve_ivp(wet, (t_star, t_eval[-1]), first.y[:, -1], method="DOP853",
+                                 rtol=1e-12, atol=1e-14, dense_output=True)
+    Y = np.array([(first if tk <= t_star else second).sol(tk) for tk in t_eval])
+    return Y[:, -1], Y[:, :N], t_star
+
+
+def test_prescribed_variable_speed_against_an_integration_in_time():
+    """V(t) = V0 (1 - 0.25 sin 1.5 t / T_sc), given as a callable with its derivative and as
+    samples (cubic spline): a, b and t* against the integration in t above. Measured 3e-12
+    (callable, Hermite pieces of T_sc/200) and 5e-10 (200 samples); asserted 1e-6."""
+    cone, N = CASE1, 8
+    T, V0 = cone.T_sc, cone.V
+
+    def v(t):
+        return 1.0 - 0.25 * math.sin(1.5 * t)
+
+    def vd(t):
+        return -0.375 * math.cos(1.5 * t)
+    tau = np.linspace(0.0, 2.5, 101)
+    a_ref, b_ref, t_star = _integrate_in_time(cone, N, v, vd, tau)
+    samples = np.linspace(-0.5, 3.0, 200) * T
+    motions = {"callable": PrescribedSpeed(lambda t: V0 * v(t / T),
+                                           dVdt=lambda t: V0 / T * vd(t / T)),
+               "samples": PrescribedSpeed(samples, V0 * np.array([v(s / T) for s in samples]))}
+    for label, motion in motions.items():
+        res = model.simulate(cone, N, t_eval=tau * T, motion=motion, rtol=1e-11)
+        assert abs(res.t_star / T - t_star) < 1e-6 * t_star, label
+        assert np.abs(res.a / cone.R - a_ref).max() < 1e-6, label
+        assert _rel(res.b / cone.w_scale, b_ref) < 1e-6, label
+        np.testing.assert_allclose(res.V / V0, [v(x) for x in tau], rtol=1e-6)
+
+
+# ------------------------------------------------------------------- first contact
+def test_first_contact_from_a_height():
+    """A drop from z0: free fall until the vertex touches (an event at the closed-form
+    time), nothing on the shell before; then the entry of a body whose speed at contact is
+    sqrt(V0^2 + 2 g z0)."""
+    M, g, z0 = 5.0, 9.81, 0.01
+    V0 = CASE1.V
+    t_c = (math.sqrt(V0**2 + 2 * g * z0) - V0) / g
+    t = np.sort(np.concatenate([np.linspace(0.0, 2 * t_c, 41), [t_c]]))
+    res = model.simulate(CASE1, 8, t_eval=t, motion=FreeDrop(M, g=g), z0=z0)
+    air = t < t_c
+    assert np.all(res.stage[air] == 0) and np.all(res.stage[~air] == 1)
+    assert np.all(res.F[air] == 0) and np.all(res.a[air] == 0) and np.all(res.b[air] == 0)
+    np.testing.assert_allclose(res.z[air], -z0 + V0 * t[air] + g * t[air]**2 / 2, atol=1e-15)
+    np.testing.assert_allclose(res.V[air], V0 + g * t[air], rtol=1e-14)
+    k = int(np.searchsorted(t, t_c))
+    assert abs(res.z[k]) < 1e-12 and abs(res.V[k] - math.sqrt(V0**2 + 2 * g * z0)) < 1e-9
+
+
+# --------------------------------------------------------- penetration, N, tolerances
+def test_free_drop_penetration_keeps_its_energy():
+    """After t* the free-drop system is conservative: kinetic energy of (b', v) with the
+    bordered mass matrix (M17) + strain energy - work of gravity on the body is constant (the
+    shell's own weight is neglected, as in the paper); its terms are built here from the
+    tables, not from the code's closed form."""
+    cone, M, N = CASE1, 5.0, 12
+    s = model.Solver(cone, N, motion=FreeDrop(M, g=9.81))
+    s.advance_to(1.1 * cone.T_sc)
+    assert s.penetration is not None
+    t = np.linspace(s.t_star, s.t_star + 30.0, 7) * cone.T_sc
+    snaps = s.sample(t)
+    tab = s.tables
+    gam, alpha = cone.gamma, cone.alpha
+    P = _psi_moments_by_quadrature(tab)
+    e = P - gam * tab.hydro.f1
+    A = np.zeros((N + 1, N + 1))
+    A[:N, :N] = 2 * np.pi / gam * (np.eye(N) + gam * tab.hydro.S1)
+    A[:N, N] = A[N, :N] = -2 * np.pi / gam * e
+    mu = M / (cone.rho * cone.R**3)
+    A[N, N] = mu + 4 / 3
+    G = 9.81 * cone.T_sc / cone.V
+    K = tab.K(cone.delta)
+    energy = []
+    for sn in snaps:
+        b, bdot = sn.b / cone.w_scale, sn.bdot / cone.V
+        x = np.concatenate([bdot, [sn.V / cone.V]])
+        z = sn.z / cone.w_scale
+        energy.append(0.5 * x @ A @ x + 2 * np.pi / gam * b @ K @ b / (2 * alpha) - mu * G * z)
+    energy = np.array(energy)
+    assert np.abs(energy - energy[0]).max() < 1e-9 * np.abs(energy).max()
+
+
+def test_elastic_free_drop_converges_in_N_and_rtol():
+    """case 1, M = 5 kg: V and F at N = 8, 12 against N = 20 (measured on V 6.0e-4 and 1.5e-4,
+    on F 4.3e-2 and 1.8e-2 of its peak: the force's high modes converge as in the
+    constant-speed entry, NOTES); and rtol 1e-6 against 1e-10 (7e-8 on V, 7e-6 on F)."""
+    t = np.linspace(0.0, 3 * CASE1.T_sc, 121)
+    runs = {n: model.simulate(CASE1, n, t_eval=t, motion=FreeDrop(5.0)) for n in (8, 12, 20)}
+    for n, tol_V, tol_F in ((8, 1e-3, 6e-2), (12, 5e-4, 3e-2)):
+        assert _rel(runs[n].V, runs[20].V) < tol_V
+        assert _rel(runs[n].F, runs[20].F) < tol_F
+    assert _rel(runs[12].V, runs[20].V) < _rel(runs[8].V, runs[20].V) * 1.5
+    loose = model.simulate(CASE1, 12, t_eval=t, motion=FreeDrop(5.0), rtol=1e-6)
+    tight = model.simulate(CASE1, 12, t_eval=t, motion=FreeDrop(5.0), rtol=1e-10)
+    assert _rel(loose.V, tight.V) < 1e-5 and _rel(loose.F, tight.F) < 1e-4
+
+
+# ------------------------------------------------------------------------ bad inputs
+@pytest.mark.parametrize("kwargs, error, match", [
+    (dict(mass=0.0), ValueError, "mass must be finite and > 0 kg"),
+    (dict(mass=-1.0), ValueError, "mass"),
+    (dict(mass=float("nan")), ValueError, "mass"),
+    (dict(mass="5"), TypeError, "mass must be a real number"),
+    (dict(mass=5.0, g=-1.0), ValueError, "g must be finite and >= 0"),
+])
+def test_free_drop_rejects_bad_inputs(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        FreeDrop(**kwargs)
+
+
+def test_bad_motion_and_height_are_named():
+    with pytest.raises(TypeError, match="motion must be"):
+        model.Solver(CASE1, 8, motion="free_drop")
+    with pytest.raises(ValueError, match="z0 must be a finite height >= 0 m"):
+        model.Solver(CASE1, 8, motion=FreeDrop(5.0), z0=-0.1)
+    with pytest.raises(ValueError, match="t must increase"):
+        PrescribedSpeed([0.0, 0.0, 1.0], [1.0, 1.0, 1.0])
+    with pytest.raises(model.dynamics.motion.MotionError, match="known up to"):
+        model.simulate(CASE1, 8, motion=PrescribedSpeed([0.0, 1e-4], [8.0, 8.0]))
+
+
+def test_a_receding_body_is_a_wagner_breakdown():
+    """The prescribed speed turns negative during the impact stage: the contact line would
+    recede, which the Wagner model cannot describe: WagnerBreakdown with the time."""
+    T = CASE1.T_sc
+    motion = PrescribedSpeed(lambda t: CASE1.V * (1 - 3 * t / T),
+                             dVdt=lambda t: -3 * CASE1.V / T)
+    with pytest.raises(model.WagnerBreakdown, match=r"numerator|contact-line") as err:
+        model.simulate(CASE1, 8, motion=motion)
+    assert "t = " in str(err.value)
