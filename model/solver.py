@@ -24,7 +24,7 @@ from .core.cone import Cone
 from .core.tables import N_MAX, get_tables
 from .dynamics import loads
 from .dynamics.impact import ImpactSystem
-from .dynamics.motion import ConstantSpeed, Motion
+from .dynamics.motion import ConstantSpeed, Motion, MotionError
 from .dynamics.penetration import penetration
 from .dynamics.rigid import rigid_contact_end, rigid_motion
 from .dynamics.wagner import WagnerBreakdown
@@ -146,20 +146,31 @@ class Solver:
         self.closed_form = model in ("quasistatic", "rigid")
         self.t_star = None                   # end of the impact stage (dimensionless)
         self.stepper = None
-        t_c = self.motion.t_contact          # first contact (dimensionless), 0 if z0 = 0
+        self._options = options
         if self.closed_form:
+            if self.motion.is_input:
+                raise ValueError(f"model {model!r} needs the whole motion in advance, not an "
+                                 "input speed")
             self.method = "closed-form"
             self.t_star = rigid_contact_end(self.motion)        # rigid-cone wetting time
-        else:
-            self.stepper = make_stepper(method, self.system,
-                                        self.system.initial_state(t_c, self.motion.v_contact),
-                                        **options)
         self.step = None                     # the last accepted step (dense output)
-        self.t_step_start = t_c              # dimensionless time at the last step's start
-        self.t_step_end = t_c                # dimensionless time reached by the steps
+        self.t_step_start = self.t_step_end = 0.0    # dimensionless times of the last step
         self.penetration = None
+        self._start()
         self.status = "running"
         self.message = ""
+
+    def _start(self):
+        """The stepper, from first contact on (an input speed tells when that is only as it
+        comes: until then every time is before contact)."""
+        m = self.motion
+        if self.closed_form or self.stepper is not None or m.t_contact is None \
+                or m.v_contact is None:
+            return
+        self.stepper = make_stepper(self.method, self.system,
+                                    self.system.initial_state(m.t_contact, m.v_contact),
+                                    **self._options)
+        self.t_step_start = self.t_step_end = m.t_contact
 
     # ----------------------------------------------------------- counters
     nfev, njev, nsteps, nlu = (_counter(name) for name in ("nfev", "njev", "nsteps", "nlu"))
@@ -196,6 +207,12 @@ class Solver:
         if self.status == "failed":
             raise SolverError(f"the solver failed earlier: {self.message}")
         tau = t / self.cone.T_sc
+        horizon = self.motion.horizon
+        if len(tau) and tau[-1] > horizon * (1 + 1e-12):
+            given = "input speed given so far" if self.motion.is_input else \
+                "prescribed speed's last sample"
+            raise MotionError(f"t = {float(t[-1])!r} s lies past the {given} "
+                              f"(t = {horizon * self.cone.T_sc!r} s)")
         if self.closed_form or len(tau) == 0:
             return States.join([self._closed_form_states(tau)], self.cone, self.gamma,
                                self.moving)
@@ -203,11 +220,13 @@ class Solver:
             raise ValueError(f"t = {float(t[0])} s lies before the last step (t >= "
                              f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
                              "forward; restore a saved state or create a new Solver to go back")
+        self._start()
         # Before contact: the body moves alone. Then step through the times; `groups`
         # remembers, per step that covers some of them, the step, t at its two ends (a step
         # starts where the last one ended, at t_step_start) and the slice of times it covers;
         # the times from i on lie in the penetration stage.
-        i0 = int(np.searchsorted(tau, self.motion.t_contact, side="left"))
+        t_c = math.inf if self.stepper is None else self.motion.t_contact
+        i0 = int(np.searchsorted(tau, t_c, side="left"))
         groups, i = [], i0
         while i < len(tau):
             self._step_until(float(tau[i]))
@@ -253,6 +272,8 @@ class Solver:
         step = self.stepper.step()
         if not np.all(np.isfinite(step.y1)):
             raise SolverError(f"non-finite state at a/R = {step.a1:.6g} ({self.method})")
+        if step.end.t > self.motion.horizon:
+            step = self._truncate(step, self.motion.horizon)
         t1 = self.system.checked(step.end).t                 # raises WagnerBreakdown
         if t1 <= self.t_step_end - 1e-15:
             raise WagnerBreakdown(f"time decreased along the impact stage at a/R = "
@@ -267,17 +288,44 @@ class Solver:
                                            t1, k.b[0], k.bdot[0], np.ravel(k.v)[0],
                                            k.z[0], self.system.motion)
 
+    def _truncate(self, step, t_end):
+        """The part of `step` up to t = t_end (the end of the input speed given so far): its
+        dense output restricted to [a0, a*] with t(a*) = t_end, and the stepper restarted at
+        a* (the speed goes on from there with the next input)."""
+        lo, hi = step.a0, step.a1                   # t(a0) <= t_end < t(a1): bisection
+        while hi - lo > 4 * np.finfo(float).eps * hi:
+            a = 0.5 * (lo + hi)
+            if float(self.system.time(np.array([a]), step.y_many([a]))[0]) > t_end:
+                hi = a
+            else:
+                lo = a
+        a_star = hi
+        y_star = step.y_many([a_star])[0]
+        sigma = (a_star - step.a0) / (step.a1 - step.a0)
+        coef = step.coef * (sigma ** np.arange(len(step.coef)))[:, None]
+        end = self.system.point(a_star, y_star)
+        self.stepper.restart(a_star, y_star, end)
+        return Step(step.a0, a_star, step.y0, y_star, coef=coef, end=end)
+
     def _diagnose(self, exc):
         """The stepper gave up (step-size underflow): near a vanishing term of (3.37) that is
         the Wagner breakdown ahead of the last accepted state, otherwise a solver failure."""
         a = self.stepper.a
         p = self.system.point(a, self.stepper.y)
-        detail = (f"at a/R = {a:.6f}, t = {p.t * self.cone.T_sc:.6g} s: 1 - Q.db/dt = "
+        numerator = "v - Q.db/dt" if self.moving else "1 - Q.db/dt"
+        detail = (f"at a/R = {a:.6f}, t = {p.t * self.cone.T_sc:.6g} s: {numerator} = "
                   f"{p.num:.3g}, pi/4 + Q'.b = {p.den:.3g}")
         self.status = "failed"
         if min(p.num, p.den) < 0.05:
-            self.message = (f"Wagner condition (3.37) breaks down just after {detail}: the "
-                            f"contact-line speed becomes infinite or negative ({exc})")
+            why = "the contact-line speed becomes infinite or negative"
+            if self.moving:
+                v = float(np.ravel(self.system.kinematics(np.array([a]),
+                                                          self.stepper.y[None]).v)[0])
+                why += f"; the body's speed is {v * self.cone.V:.6g} m/s"
+                if v <= 0:
+                    why += " (a body that stops or rises: the contact line would recede)"
+            self.message = (f"Wagner condition (3.37) breaks down just after {detail}: "
+                            f"{why} ({exc})")
             return WagnerBreakdown(self.message, a, p.t)
         self.message = f"integration failed ({self.method}) {detail}: {exc}"
         return SolverError(self.message)
@@ -421,16 +469,21 @@ class Solver:
     def get_state(self) -> dict:
         """Everything needed to continue from here (picklable for the built-in methods)."""
         return {"stepper": None if self.stepper is None else self.stepper.get_state(),
+                "motion": self.motion.get_state(),
                 "step": copy.deepcopy(self.step),
                 "t_step_start": self.t_step_start, "t_step_end": self.t_step_end,
                 "t_star": self.t_star, "penetration": copy.deepcopy(self.penetration),
                 "status": self.status, "message": self.message}
 
     def set_state(self, state: dict) -> None:
-        if self.stepper is not None:
+        self.motion.set_state(state["motion"])
+        self._start()
+        if self.stepper is not None and state["stepper"] is not None:
             self.stepper.set_state(state["stepper"])
         self.step = copy.deepcopy(state["step"])
         self.t_step_end, self.t_star = state["t_step_end"], state["t_star"]
         self.t_step_start = state["t_step_start"]
         self.penetration = copy.deepcopy(state["penetration"])
+        if getattr(self.penetration, "pieces", None) is not None:
+            self.penetration.pieces = self.motion.pieces      # one speed, shared again
         self.status, self.message = state["status"], state["message"]

@@ -60,6 +60,8 @@ class Host:
         for name, value in params.items():
             if self.types[name] == "Integer":
                 self.fmu.setInteger([self.vr[name]], [int(value)])
+            elif self.types[name] == "String":
+                self.fmu.setString([self.vr[name]], [str(value)])
             else:
                 self.fmu.setReal([self.vr[name]], [float(value)])
 

@@ -140,3 +140,72 @@ def test_breakdown_exits_1(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "Wagner condition" in err and "a/R =" in err
     assert not (tmp_path / "x.csv").exists()
+
+
+# ------------------------------------------------------------------- entry motion (issue 13)
+def test_free_drop_columns_obey_newton(tmp_path):
+    """--drop-mass on the rigid cone: the four motion columns come last, and they obey the
+    body's own law M acc = M g - F (the rigid cone has no shell momentum) and z = int V dt;
+    the speed starts at --V. Cheap checks that need no second run of the model."""
+    out = tmp_path / "drop.csv"
+    M, g, V0 = 400.0, 9.81, 8.0
+    assert main(["simulate", "--model", "rigid", "--V", str(V0), "--drop-mass", str(M),
+                 "--z0", "0.02", "--n-modes", "4", "--n-times", "801",
+                 "--t-end", "0.03", "--out", str(out)]) == 0
+    header, data = _read(out)
+    assert header[-4:] == ["V [m/s]", "z [m]", "acc [m/s2]", "m_added [kg]"]
+    t, F, V, z, acc = data[:, 0], data[:, 2], data[:, -4], data[:, -3], data[:, -2]
+    np.testing.assert_allclose(acc, g - F / M, rtol=1e-9, atol=1e-9 * g)
+    assert V[0] == pytest.approx(V0) and z[0] == pytest.approx(-0.02)
+    z_trapz = z[0] + np.concatenate([[0.0], np.cumsum(np.diff(t) * (V[1:] + V[:-1]) / 2)])
+    np.testing.assert_allclose(z, z_trapz, rtol=0, atol=1e-6)
+    assert V[-1] < V0 - 0.5                     # the water did slow it down
+
+
+def test_speed_csv_is_followed(tmp_path):
+    """--speed-csv: the body moves at the speed of the file (a straight line is reproduced
+    by the spline exactly) and its depth is the line's integral; the run ends at the last
+    sample unless --t-end says otherwise."""
+    speeds, out = tmp_path / "v.csv", tmp_path / "run.csv"
+    T = 0.012
+    with open(speeds, "w") as fh:
+        fh.write("t [s],V [m/s]\n")
+        for t in np.linspace(0.0, T, 13):
+            fh.write(f"{float(t)!r},{6.0 + 100.0 * float(t)!r}\n")
+    assert main(["simulate", "--speed-csv", str(speeds), "--n-modes", "6", "--n-times", "25",
+                 "--out", str(out)]) == 0
+    header, data = _read(out)
+    t, V, z = data[:, 0], data[:, -4], data[:, -3]
+    assert t[-1] == pytest.approx(T)
+    np.testing.assert_allclose(V, 6.0 + 100.0 * t, rtol=1e-10)
+    np.testing.assert_allclose(z, 6.0 * t + 50.0 * t**2, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--drop-mass", "1"], "--drop-mass: mass must exceed the shell's own mass"),
+    (["--drop-mass", "-5"], "--drop-mass"),
+    (["--drop-mass", "2000", "--gravity", "-1"], "--gravity"),
+    (["--gravity", "3"], "--gravity goes with --drop-mass"),
+    (["--z0", "-0.1"], "--z0"),
+    (["--speed-csv", "/nonexistent/v.csv"], "--speed-csv: cannot read"),
+    (["--drop-mass", "2000", "--speed-csv", "v.csv"], "not allowed with"),
+])
+def test_bad_motion_is_a_usage_error(tmp_path, capsys, argv, flag):
+    with pytest.raises(SystemExit) as info:
+        main(["simulate", "--out", str(tmp_path / "x.csv")] + argv)
+    assert info.value.code == 2
+    assert flag in capsys.readouterr().err
+    assert not (tmp_path / "x.csv").exists()
+
+
+def test_speed_csv_too_short_or_malformed(tmp_path, capsys):
+    short, bad = tmp_path / "short.csv", tmp_path / "bad.csv"
+    short.write_text("t,V\n0,8\n0.001,8\n")
+    bad.write_text("t,V\n0,8\nzero,8\n")
+    for argv, text in ((["--speed-csv", str(short), "--t-end", "0.01"],
+                        "past the prescribed speed's last sample (t = 0.001 s)"),
+                       (["--speed-csv", str(bad)], "line 3: expected two numbers")):
+        with pytest.raises(SystemExit) as info:
+            main(["simulate", "--out", str(tmp_path / "x.csv")] + argv)
+        assert info.value.code == 2
+        assert text in capsys.readouterr().err

@@ -299,8 +299,25 @@ def test_bad_motion_and_height_are_named():
         model.Solver(CASE1, 8, motion=FreeDrop(5.0), z0=-0.1)
     with pytest.raises(ValueError, match="t must increase"):
         PrescribedSpeed([0.0, 0.0, 1.0], [1.0, 1.0, 1.0])
-    with pytest.raises(model.dynamics.motion.MotionError, match="known up to"):
+    with pytest.raises(model.dynamics.motion.MotionError,
+                       match=r"past the prescribed speed's last sample \(t = 0.0001 s\)"):
         model.simulate(CASE1, 8, motion=PrescribedSpeed([0.0, 1e-4], [8.0, 8.0]))
+    with pytest.raises(model.dynamics.motion.MotionError,
+                       match="does not reach the water surface .z0. before its last sample"):
+        model.Solver(CASE1, 8, motion=PrescribedSpeed([0.0, 1e-3], [8.0, 8.0]), z0=0.1)
+
+
+def test_samples_ending_at_t_end_are_enough():
+    """Speed samples that end exactly at t_end cover the run: a step's stages may look past
+    the last sample, the solver stops its step there. The constant samples give the constant
+    speed's run (an independent path: ConstantSpeed has no pieces at all)."""
+    T = CASE1.T_sc
+    t = np.linspace(0.0, 0.7 * T, 8)
+    motion = PrescribedSpeed([0.0, 0.7 * T], [CASE1.V, CASE1.V])
+    got = model.simulate(CASE1, 8, t_eval=t, motion=motion, rtol=1e-10)
+    ref = model.simulate(CASE1, 8, t_eval=t, rtol=1e-10)
+    assert np.allclose(got.a, ref.a, rtol=1e-8, atol=0)
+    assert np.allclose(got.b, ref.b, rtol=0, atol=1e-7 * np.abs(ref.b).max())
 
 
 def test_a_receding_body_is_a_wagner_breakdown():

@@ -480,7 +480,7 @@ def errors(run, reference, outputs=OUTPUTS, metric: str = "history") -> dict:
 
 # ----------------------------------------------------------------- simulate(fidelity=)
 def resolve(cone: Cone, fidelity, tolerance, model: str, n_modes: int, options: dict,
-            metric: str = "history"):
+            metric: str = "history", models=MODEL_ORDER):
     """The `simulate` keywords for `fidelity`: (model, n_modes, options, plan or None).
 
     fidelity None leaves everything as given; "rigid", "quasistatic", "plate", "shell" set
@@ -502,7 +502,7 @@ def resolve(cone: Cone, fidelity, tolerance, model: str, n_modes: int, options: 
         if "method" in options or "rtol" in options or "da" in options:
             raise ValueError("fidelity='auto' chooses the method and its rtol; do not pass "
                              "method, rtol or da with it")
-        chosen = plan(cone, rtol=tolerance, n_modes_max=n_modes, metric=metric)
+        chosen = plan(cone, rtol=tolerance, n_modes_max=n_modes, metric=metric, models=models)
     opts = dict(options)
     opts.pop("method", None)
     so = chosen.simulate_options()

@@ -135,7 +135,11 @@ class PrescribedSpeed(Motion):
         if self.samples is not None:
             from scipy.interpolate import CubicSpline
             t, V = self.samples
+            # Extrapolated like an input's last interval, so that a step's stages may look
+            # past the last sample; the solver stops its steps there (horizon) and refuses
+            # output times beyond it.
             m.pieces = Pieces.from_ppoly(CubicSpline(t / T, V / V0, bc_type="not-a-knot"))
+            m.pieces.extrapolate = True
         else:
             f, df = self.function, self.derivative
             h = (self.step if self.step is not None else T / 200.0) / T
@@ -155,14 +159,21 @@ def _call(fn, name, t):
 
 
 class InputSpeed(Motion):
-    """The speed comes in from outside step by step (the FMU's `motion = input`): `extend`
-    adds the next communication interval."""
+    """The speed comes in from outside, one communication interval at a time (the FMU's
+    `motion = input`): `BoundMotion.extend(t0, t1, V)` says the speed is V at t0 [s]; on
+    [t0, t1] it goes on linearly with the slope of the last two values given (constant on
+    the first interval). The speed is then continuous within an interval and jumps by
+    O(h^2) between intervals (h the interval), where the momenta stay continuous (M20); the
+    solver never steps past the last interval given."""
 
     kind = "prescribed"
 
     def bind(self, cone, z0: float = 0.0) -> "BoundMotion":
         m = BoundMotion(self, cone, z0)
-        m.pieces = Pieces([0.0], np.zeros((0, 4)))
+        m.pieces = Pieces([0.0], np.zeros((0, 4)), extrapolate=True)
+        m.last_input = None
+        m.t_contact = 0.0 if m.z0 == 0.0 else None
+        m.v_contact = None
         return m
 
 
@@ -176,6 +187,7 @@ class Pieces:
     coef: np.ndarray                      # (pieces, 4): c0..c3
     grow: object = None                   # callable(t_end) adding pieces, or None
     Z_breaks: list = field(default_factory=list)
+    extrapolate: bool = False             # evaluate the last piece past the end (input)
 
     def __post_init__(self):
         self.coef = np.asarray(self.coef, dtype=float).reshape(-1, 4)
@@ -196,7 +208,7 @@ class Pieces:
     @classmethod
     def from_ppoly(cls, pp):
         c = pp.c[::-1].T                           # scipy: highest power first
-        return cls(list(pp.x), c)
+        return cls([float(x) for x in pp.x], c)
 
     @classmethod
     def growing(cls, v, vdot, h):
@@ -237,10 +249,15 @@ class Pieces:
         return self.breaks[-1]
 
     def ensure(self, t: float) -> None:
+        if len(self.coef) == 0 and self.extrapolate:
+            raise MotionError("no speed has been given yet")
         if t > self.breaks[-1] or (len(self.coef) == 0 and self.grow is not None):
+            if self.extrapolate:
+                return
             if self.grow is None:
-                raise MotionError(f"the prescribed speed is known up to t = {self.breaks[-1]!r} "
-                                  f"(in units of T_sc), asked for t = {t!r}")
+                raise MotionError(f"the prescribed speed is known up to t = "
+                                  f"{float(self.breaks[-1])!r} (in units of T_sc), asked for "
+                                  f"t = {float(t)!r}")
             self.grow(t)
 
     def index(self, t):
@@ -284,10 +301,73 @@ class BoundMotion:
         self.G = 0.0
         self.t_contact, self.v_contact = self.z0, 1.0
         self.pieces = None
+        self.scales = (cone.T_sc, cone.V)
 
     @property
     def varies(self) -> bool:
         return self.kind != "constant"
+
+    @property
+    def is_input(self) -> bool:
+        """The speed comes one interval at a time (InputSpeed), not known in advance."""
+        return isinstance(self.motion, InputSpeed)
+
+    @property
+    def horizon(self) -> float:
+        """The last time the motion is known to (an input's last interval, the last sample),
+        else oo."""
+        return self.pieces.end if self.pieces is not None and self.pieces.extrapolate \
+            else math.inf
+
+    def get_state(self) -> dict:
+        """What changes as the run goes: an input speed's intervals and its contact."""
+        if not self.is_input:
+            return {}
+        p = self.pieces
+        return {"breaks": list(p.breaks), "coef": p.coef.copy(), "last_input": self.last_input,
+                "t_contact": self.t_contact, "v_contact": self.v_contact}
+
+    def set_state(self, state: dict) -> None:
+        if not state:
+            return
+        self.pieces = Pieces(list(state["breaks"]), np.array(state["coef"]), extrapolate=True)
+        self.last_input = state["last_input"]
+        self.t_contact, self.v_contact = state["t_contact"], state["v_contact"]
+
+    def extend(self, t0: float, t1: float, V: float) -> None:
+        """An input's next interval [t0, t1] [s] with the speed V [m/s] at t0 (InputSpeed)."""
+        T, V0 = self.scales
+        V = check_real("V_in", V, "(a speed in m/s)")
+        if not math.isfinite(V):
+            raise MotionError(f"the input speed V_in = {V!r} m/s at t = {t0!r} s is not finite")
+        a, b, v = t0 / T, t1 / T, V / V0
+        p = self.pieces
+        if abs(a - p.end) > 1e-9 * max(1.0, abs(a)):
+            raise MotionError(f"the input interval starts at t = {t0!r} s, the last one "
+                              f"ended at {p.end * T!r} s")
+        slope = 0.0 if self.last_input is None else \
+            (v - self.last_input[1]) / (a - self.last_input[0])
+        self.last_input = (a, v)
+        p.append(b, [v, slope, 0.0, 0.0])
+        if self.t_contact is None:
+            self._input_contact()
+        elif self.v_contact is None:
+            self.v_contact = float(self.speed(self.t_contact)[0])
+
+    def _input_contact(self):
+        """First contact within the intervals given so far (Z(t) = z0), if any."""
+        p = self.pieces
+        if float(p.values(p.end)[3]) < self.z0:
+            return
+        lo, hi = p.breaks[0], p.end
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if float(p.values(mid)[3]) < self.z0:
+                lo = mid
+            else:
+                hi = mid
+        self.t_contact = hi
+        self.v_contact = float(self.speed(hi)[0])
 
     def locate_contact(self):
         """t where the prescribed depth reaches z0 (Z(t) = z0, Z increasing while v > 0)."""
@@ -297,10 +377,14 @@ class BoundMotion:
         else:
             t = 0.0
             step = max(self.z0, 1e-3)
+            last = min(self.horizon, 1e6)
             while self.speed(t + step)[3] < self.z0:
                 t += step
-                if t > 1e6:
-                    raise MotionError("the prescribed motion never reaches the water surface")
+                if t > last:
+                    raise MotionError(
+                        "the prescribed motion does not reach the water surface (z0) "
+                        + (f"before its last sample, t = {last * self.scales[0]!r} s"
+                           if last < 1e6 else "in 1e6 T_sc"))
             lo, hi = t, t + step
             for _ in range(200):
                 mid = 0.5 * (lo + hi)
@@ -309,6 +393,10 @@ class BoundMotion:
                 else:
                     hi = mid
             self.t_contact = hi
+            if hi > self.horizon:
+                raise MotionError(f"the prescribed motion does not reach the water surface "
+                                  f"(z0) before its last sample, t = "
+                                  f"{self.horizon * self.scales[0]!r} s")
         self.v_contact = float(self.speed(self.t_contact)[0])
 
     def speed(self, t):

@@ -83,6 +83,12 @@ class Stepper:
     def step(self) -> "Step":
         raise NotImplementedError
 
+    def restart(self, a, y, end) -> None:
+        """Go on from (a, y) (`end` the system's Point there) with no memory of the steps
+        before: where the right-hand side changes (an input speed's next interval)."""
+        raise NotImplementedError(f"{type(self).__name__} cannot restart in the middle of the "
+                                  "run (an input speed needs a Radau IIA or scipy method)")
+
     def get_state(self) -> dict:
         return copy.deepcopy({k: v for k, v in self.__dict__.items()
                               if k not in self._not_state})

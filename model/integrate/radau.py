@@ -327,6 +327,11 @@ class RadauIIA(Stepper):
             self.J = self.LU = None
             self.backend_name = self.backend.name
 
+    def restart(self, a, y, end) -> None:
+        self.a, self.y, self.end = a, np.array(y, dtype=float), end
+        self.f = end.slope
+        self.J = self.LU = self.Z_prev = None
+
     def _attempt(self, h, extrapolate):
         return self.backend.attempt(self, h, extrapolate)
 
