@@ -110,6 +110,26 @@ def test_a_stiff_shell_falls_like_the_rigid_cone():
     assert dev[1] < 1e-4 and 7 < dev[0] / dev[1] < 14, dev
 
 
+def test_a_stiff_shell_deflects_like_the_quasistatic_cone():
+    """A light body (1 kg, decelerated at up to 570 g) dropped with E x 1e2 and x 1e3: the
+    elastic shell's deflection tends to the quasi-static one (rigid-cone load with its
+    added-mass pressure and the shell's d'Alembert load on the static shell) like 1/E
+    (measured 3.5e-3 and 3.4e-4). The shell's inertia alone moves the quasi-static w by 12 %
+    of its amplitude here, so each load term is checked by an independent code path (the
+    dynamic modal system against the static solve)."""
+    M = 1.0
+    t = np.linspace(0.05, 0.95, 10) * CASE1.T_impact
+    x = np.array([0.3, 0.6]) * CASE1.R
+    dev = []
+    for factor in (1e2, 1e3):
+        stiff = CASE1.replace(E=CASE1.E * factor)
+        qs = model.simulate(stiff, 12, t_eval=t, model="quasistatic", motion=FreeDrop(M, g=0.0))
+        sh = model.simulate(stiff, 12, t_eval=t, motion=FreeDrop(M, g=0.0), rtol=1e-10)
+        wq = qs.w(x)
+        dev.append(np.abs(sh.w(x) - wq).max() / np.abs(wq).max())
+    assert dev[1] < 1e-3 and 7 < dev[0] / dev[1] < 14, dev
+
+
 # --------------------------------------------------------------------- impulse balance
 def _psi_moments_by_quadrature(tables):
     """int_0^1 psi_n r dr by Gauss-Legendre quadrature of the plate modes."""
@@ -210,6 +230,27 @@ def test_prescribed_variable_speed_against_an_integration_in_time():
         assert np.abs(res.a / cone.R - a_ref).max() < 1e-6, label
         assert _rel(res.b / cone.w_scale, b_ref) < 1e-6, label
         np.testing.assert_allclose(res.V / V0, [v(x) for x in tau], rtol=1e-6)
+        # the depth: Wagner's condition (M8) before t*, the speed's integral after
+        Z = tau - (0.25 / 1.5) * (1.0 - np.cos(1.5 * tau))
+        np.testing.assert_allclose(res.z / (V0 * T), Z, rtol=0, atol=1e-6, err_msg=label)
+
+
+def test_prescribed_samples_reach_the_surface_at_the_closed_form_time():
+    """A linear speed V0 - c t given by samples, from z0 above the surface: contact where
+    V0 t - c t^2 / 2 = z0, nothing on the shell before, and the depth after it is the
+    speed's integral through the impact and penetration stages."""
+    cone, z0, c = CASE1, 1e-3, 300.0
+    V0, T = cone.V, cone.T_sc
+    t_c = (V0 - math.sqrt(V0**2 - 2 * c * z0)) / c
+    samples = np.linspace(0.0, 3.0 * T, 7)
+    motion = PrescribedSpeed(samples, V0 - c * samples)
+    t = np.sort(np.concatenate([np.linspace(0.0, 3.0 * T, 61), [t_c]]))
+    res = model.simulate(cone, 6, t_eval=t, motion=motion, z0=z0, rtol=1e-10)
+    air = t < t_c
+    assert np.all(res.a[air] == 0) and np.all(res.b[air] == 0) and np.all(res.a[~air] >= 0)
+    assert res.stage[-1] == 2
+    np.testing.assert_allclose(res.z, -z0 + V0 * t - c * t**2 / 2, rtol=0,
+                               atol=1e-8 * cone.R)
 
 
 # ------------------------------------------------------------------- first contact

@@ -167,7 +167,6 @@ class ImpactSystem:
             k.v = (Pi + (2 * math.pi / g) * (k.e * x1).sum(axis=1)) / k.m_eff
         else:
             k.v, k.vdot = m.speed(t)[:2]
-        k.q = p + k.v[:, None] * self.P
         k.bdot = x1 + k.u * k.v[:, None]
 
     def rhs(self, a, Y) -> np.ndarray:
