@@ -56,7 +56,7 @@ def test_reduced_solve_equals_a_dense_solve_of_the_full_iteration_matrix():
     h = 0.02
     k = st.k
     sv = np.concatenate([[k["mu_real"] / h], k["mu_complex"] / h])
-    it = kernel.factor(sv, *parts, system.K_alpha)
+    it = kernel.factor(sv, parts, system.K_alpha)
     rng = np.random.default_rng(3)
     r = rng.standard_normal(len(y))
     x = kernel.solve(it, 0, r)

@@ -263,11 +263,19 @@ class ImpactSystem:
 
     def compiled_inputs(self):
         """What the compiled kernel evaluates this system from (model/integrate/kernel.py):
-        the hydrodynamic tables, K / alpha and gamma; None with motion (the kernel runs the
-        constant-speed equations only)."""
-        if self.motion is not None:
-            return None
-        return self.hydro, self.K_alpha, self.gamma
+        the hydrodynamic tables, K / alpha, gamma and the motion, None at constant speed, else
+        a dict: kind ("free" or "prescribed") and P = int psi r dr; for a free drop mu, G,
+        v_contact and t_contact of (M19); for a prescribed speed its pieces (motion.Pieces,
+        the object itself: it may grow as the run asks for later times)."""
+        m = self.motion
+        if m is None:
+            return self.hydro, self.K_alpha, self.gamma, None
+        motion = {"kind": m.kind, "P": self.P}
+        if m.kind == "free":
+            motion.update(mu=m.mu, G=m.G, v_contact=m.v_contact, t_contact=m.t_contact)
+        else:
+            motion["pieces"] = m.pieces
+        return self.hydro, self.K_alpha, self.gamma, motion
 
     def checked(self, point: Point) -> Point:
         """The point if (3.37) holds there; WagnerBreakdown naming the failed term if not."""

@@ -35,9 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from ..core.cache import cache_dir
+from ..dynamics.motion import MotionError
 
 __all__ = ["lib", "available", "origin", "describe", "factor", "solve", "attempt", "stage_tables",
-           "end_point", "wagner", "build_library", "library_name", "SOURCE"]
+           "end_point", "wagner", "prescribed_speed", "MotionArrays", "build_library",
+           "library_name", "SOURCE"]
 
 SOURCE = Path(__file__).with_name("radau_kernel.c")
 # -fcx-fortran-rules: complex products without the NaN/Inf recovery of C99 Annex G, which
@@ -111,13 +113,15 @@ def _key() -> str:
 def _load(path: Path):
     cdll = ctypes.CDLL(str(path))
     signatures = {
-        "radau_factor": [_i, _i, _p, _d] + [_p] * 8,
-        "radau_solve": [_i, _i, _i, _p, _d] + [_p] * 8,
-        "radau_attempt": [_i, _i, _i, _d, _d, _p, _p, _d, _p, _p, _p, _p, _d] + [_p] * 6
-        + [_d, _d, _d, _d, _i] + [_p] * 7,
-        "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 5,
+        "radau_factor": [_i, _i, _i, _p, _d] + [_p] * 9,
+        "radau_solve": [_i, _i, _i, _i, _p, _d] + [_p] * 9,
+        "radau_attempt": [_i, _i, _i, _d, _d, _p, _p, _d, _p, _p, _p, _p, _d] + [_p] * 7
+        + [_d, _d, _d, _d, _d, _i] + [_p] * 11,
+        "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 6 + [_d] + [_p] * 3,
         "end_point": [_i] + [_p] * 6 + [_d, _p, _p],
-        "wagner": [_i, _i] + [_p] * 6,
+        "end_point_motion": [_i, _p, _d] + [_p] * 8 + [_d, _p, _p],
+        "wagner": [_i, _i] + [_p] * 7,
+        "prescribed_speed": [_i] + [_p] * 4,
     }
     for name, argtypes in signatures.items():
         fn = getattr(cdll, name)
@@ -264,62 +268,80 @@ class _Packed:
 
 class IterationMatrices(_Packed):
     """The factorised s_k I - J of one step size (radau_kernel.c): K = 1 + number of complex
-    pairs systems, k = 0 the real one."""
+    pairs systems, k = 0 the real one; n = 2N + extra unknowns (extra = 1 with motion, whose
+    linear part has the t column wt)."""
 
-    NAMES = ("sv", "M0", "g", "LU", "piv", "w", "den")
+    NAMES = ("sv", "M0", "g", "LU", "piv", "w", "den", "wt")
 
-    def __init__(self, N, K, adot):
+    def __init__(self, N, K, adot, extra=0):
+        n = 2 * N + extra
         super().__init__([("sv", np.complex128, (K,)), ("M0", float, (N, N)),
-                          ("g", float, (2 * N,)), ("LU", np.complex128, (K, N, N)),
-                          ("piv", np.int32, (K, N)), ("w", np.complex128, (K, 2 * N)),
-                          ("den", np.complex128, (K,))])
-        self.N, self.K, self.adot = N, K, float(adot)
+                          ("g", float, (n,)), ("LU", np.complex128, (K, N, N)),
+                          ("piv", np.int32, (K, N)), ("w", np.complex128, (K, n)),
+                          ("den", np.complex128, (K,)), ("wt", float, (N * extra,))])
+        self.N, self.K, self.adot, self.extra, self.n = N, K, float(adot), extra, n
 
     def args(self):
-        """(sv, adot, M0, g, LU, piv, w, den): the order of the C functions' arguments."""
-        sv, M0, g, LU, piv, w, den = self.addresses(self.NAMES)
-        return sv, self.adot, M0, g, LU, piv, w, den
+        """(sv, adot, M0, g, LU, piv, w, den, wt): the order of the C functions' arguments."""
+        sv, M0, g, LU, piv, w, den, wt = self.addresses(self.NAMES)
+        return sv, self.adot, M0, g, LU, piv, w, den, wt
 
 
-def factor(sv, adot, M0, u, g, Kalpha) -> IterationMatrices:
-    """Factorise s_k I - J for every s_k in sv, with J = [[0, M0^-1], [-K/alpha, 0]] / a'
-    - u g^T (ImpactSystem.jacobian_parts)."""
+def factor(sv, parts, Kalpha) -> IterationMatrices:
+    """Factorise s_k I - J for every s_k in sv, with the Jacobian in parts (ImpactSystem
+    .jacobian_parts): (a', M0, u, g), J = [[0, M0^-1], [-K/alpha, 0]] / a' - u g^T, or with
+    motion (a', G^-1, u, g, wt), J = [[0, G, wt], [-K/alpha, 0, 0], [0, 0, 0]] / a' - u g^T."""
+    adot, M0, u, g = parts[:4]
+    extra = len(parts) - 4
     N = M0.shape[0]
-    it = IterationMatrices(N, len(sv), adot)
-    if M0.shape != (N, N) or Kalpha.shape != (N, N) or np.shape(u) != (2 * N,) \
-            or np.shape(g) != (2 * N,):
+    n = 2 * N + extra
+    it = IterationMatrices(N, len(sv), adot, extra)
+    if extra not in (0, 1) or M0.shape != (N, N) or Kalpha.shape != (N, N) \
+            or np.shape(u) != (n,) or np.shape(g) != (n,) \
+            or (extra and np.shape(parts[4]) != (N,)):
         raise ValueError("Radau kernel: inconsistent shapes of the Jacobian parts")
     it.view("sv")[:] = sv
     it.view("M0")[:] = M0
     it.view("g")[:] = g
+    if extra:
+        it.view("wt")[:] = parts[4]
     u = np.ascontiguousarray(u, dtype=float)
-    sv_a, adot_, M0_a, g_a, LU, piv, w, den = it.args()
-    info = lib().radau_factor(N, it.K, sv_a, adot_, M0_a, _checked(Kalpha, (N, N)), _addr(u),
-                              g_a, LU, piv, w, den)
+    sv_a, adot_, M0_a, g_a, LU, piv, w, den, wt = it.args()
+    info = lib().radau_factor(N, it.K, extra, sv_a, adot_, M0_a, _checked(Kalpha, (N, N)),
+                              _addr(u), g_a, wt, LU, piv, w, den)
     if info:
         raise ArithmeticError("singular iteration matrix in Radau step")
     return it
 
 
 def solve(it: IterationMatrices, k: int, r) -> np.ndarray:
-    """Re (s_k I - J)^-1 r for a real r of length 2N."""
+    """Re (s_k I - J)^-1 r for a real r of length n = 2N (+ 1 with motion)."""
     if not 0 <= k < it.K:
         raise ValueError(f"Radau kernel: system index {k} not in [0, {it.K})")
     r = np.ascontiguousarray(r, dtype=float)
-    x = np.empty(2 * it.N)
-    lib().radau_solve(it.N, it.K, k, *it.args(), _checked(r, x.shape), _addr(x))
+    x = np.empty(it.n)
+    sv, adot, M0, g, LU, piv, w, den, wt = it.args()
+    lib().radau_solve(it.N, it.K, it.extra, k, sv, adot, M0, g, LU, piv, w, den, wt,
+                      _checked(r, x.shape), _addr(x))
     return x
 
 
 class StageTables(_Packed):
-    """Q, Q', f, L (Cholesky factor of M = I + gamma S) and S at the stages of one step."""
+    """Q, Q', f, L (Cholesky factor of M = I + gamma S) and S at the stages of one step, and
+    with motion e = P - gamma f, u = M^-1 e and (free drop) m_eff (ImpactSystem._velocities);
+    `a` the stages' abscissae."""
 
     NAMES = ("Q", "dQ", "f", "S", "L")          # the order stage_tables writes them in
+    MOTION = ("e", "u", "meff")
 
-    def __init__(self, s, N):
-        super().__init__([("Q", float, (s, N)), ("dQ", float, (s, N)), ("f", float, (s, N)),
-                          ("L", float, (s, N, N)), ("S", float, (s, N, N))])
-        self.s, self.N = s, N
+    def __init__(self, a, N, motion=False):
+        s = len(a)
+        fields = [("Q", float, (s, N)), ("dQ", float, (s, N)), ("f", float, (s, N)),
+                  ("L", float, (s, N, N)), ("S", float, (s, N, N))]
+        if motion:
+            fields += [("e", float, (s, N)), ("u", float, (s, N)), ("meff", float, (s,))]
+        super().__init__(fields)
+        self.s, self.N, self.motion, self.a = s, N, motion, a
 
 
 class HydroArrays:
@@ -341,14 +363,19 @@ class HydroArrays:
         self.tables, self.Kalpha = tuple(addr[:7]), addr[7]
 
 
-def stage_tables(hydro: HydroArrays, gamma: float, a) -> StageTables:
+def stage_tables(hydro: HydroArrays, gamma: float, a, motion=None) -> StageTables:
     """Q, Q', f, L and S at the points a, in C: the values of HydroTables.at, and L where
-    ImpactSystem.tables_at gives M^-1."""
-    a = np.ascontiguousarray(a, dtype=float)
-    st = StageTables(len(a), hydro.N)
+    ImpactSystem.tables_at gives M^-1; with a motion (MotionArrays) also e, u and m_eff."""
+    a = np.array(a, dtype=float)
+    st = StageTables(a, hydro.N, motion is not None)
+    if motion is None:
+        extra = (None, 0.0, None, None, None)
+    else:
+        e, u, meff = st.addresses(st.MOTION)
+        extra = (motion.P_address, motion.mu, e, u, meff if motion.free else None)
     info = lib().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
                               *hydro.tables, float(gamma),
-                              *st.addresses(st.NAMES))
+                              *st.addresses(st.NAMES), *extra)
     if info:
         raise ArithmeticError("added-mass matrix I + gamma S is not positive definite")
     return st
@@ -373,23 +400,37 @@ class MethodArrays:
 
 
 def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro: HydroArrays,
-            gamma, h, y, f0, Z_prev, h_prev, rtol, atol_blocks, tol, maxiter):
+            gamma, h, y, f0, Z_prev, h_prev, rtol, atol_blocks, tol, maxiter, motion=None):
     """RadauIIA._attempt in C: the starting guess (Z_prev extrapolated, or 0 if Z_prev is
     None), the Newton iteration and the error estimate. Returns (status, Z, n_iter, rate,
     nfev, err, err_norm, ZE, scale) with status 1 converged, 0 not converged, -1 a stage
-    where a' <= 0 or a value not finite; err, err_norm, ZE and scale only with status 1."""
-    s, N, n = method.s, hydro.N, 2 * hydro.N
-    if not (it.N == st.N == N and st.s == s and it.K == method.m + 1):
+    where a' <= 0 or a value not finite; err, err_norm, ZE and scale only with status 1.
+    With a motion (MotionArrays, y = (b, p, t)): where a prescribed speed is not known as far
+    as a stage's time, its pieces are added (Pieces.ensure, as the Python right-hand side
+    does) and the attempt is made again from its start."""
+    extra = 0 if motion is None else 1
+    s, N, n = method.s, hydro.N, 2 * hydro.N + extra
+    if not (it.N == st.N == N and st.s == s and it.K == method.m + 1 and it.extra == extra
+            and st.motion == bool(extra)):
         raise ValueError("Radau kernel: inconsistent shapes")
     Z = np.empty((s, n))
     vec = np.empty((3, n))
-    out = np.empty(4)
+    out = np.empty(5)
     zp = None if Z_prev is None else _checked(Z_prev, (s, n))
-    status = lib().radau_attempt(
-        s, N, method.m, float(h), float(h_prev), method.address, hydro.Kalpha, float(gamma),
-        _checked(y, (n,)), _checked(f0, (n,)), zp, *it.args(), float(rtol),
-        float(atol_blocks[0]), float(atol_blocks[1]), float(tol), int(maxiter),
-        *st.addresses(("Q", "dQ", "f", "L")), _addr(Z), _addr(vec), _addr(out))
+    atol_t = float(atol_blocks[2]) if extra else 0.0
+    tabs = st.addresses(st.MOTION) if extra else (None, None, None)
+    if extra and not motion.free:
+        tabs = tabs[:2] + (None,)
+    while True:
+        status = lib().radau_attempt(
+            s, N, method.m, float(h), float(h_prev), method.address, hydro.Kalpha,
+            float(gamma), _checked(y, (n,)), _checked(f0, (n,)), zp, *it.args(), float(rtol),
+            float(atol_blocks[0]), float(atol_blocks[1]), atol_t, float(tol), int(maxiter),
+            *st.addresses(("Q", "dQ", "f", "L")), None if motion is None else motion.address(),
+            *tabs, _addr(Z), _addr(vec), _addr(out))
+        if status != -3:
+            break
+        motion.ensure(float(out[4]))
     if status == -2:
         raise MemoryError("Radau kernel: out of memory")
     rate = None if not np.isfinite(out[1]) else float(out[1])
@@ -398,25 +439,105 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
     return status, Z, int(out[0]), rate, int(out[2]), vec[0], float(out[3]), vec[1], vec[2]
 
 
-def end_point(st: StageTables, hydro: HydroArrays, gamma, y) -> np.ndarray:
-    """At the last stage of st (a step's end, c = 1), one array: db/dt (N), M^-1 Q (N), num,
-    den, the slope dy/da (2N), u (2N), g (2N) and M (N x N, flat) of radau_kernel.c's
-    end_point: ImpactSystem.kinematics, rhs and jacobian_parts there."""
+def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
+    """At the last stage of st (a step's end, c = 1): ImpactSystem.kinematics, rhs and
+    jacobian_parts there, as (num, den, slope, parts), parts = (a', M, u, g) at constant
+    speed (radau_kernel.c end_point), (a', G^-1, u, g, wt) with a motion (end_point_motion;
+    a prescribed speed is first extended to t as Pieces.ensure does)."""
     N, s = st.N, st.s
-    out = np.empty(8 * N + 2 + N * N)
     Q, dQ, f, S, L = st.addresses(st.NAMES)
     row, mat = 8 * N * (s - 1), 8 * N * N * (s - 1)           # bytes to the last stage
-    lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
-                    float(gamma), _checked(y, (2 * N,)), _addr(out))
-    return out
+    if motion is None:
+        out = np.empty(8 * N + 2 + N * N)
+        lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
+                        float(gamma), _checked(y, (2 * N,)), _addr(out))
+        num, den = float(out[2 * N]), float(out[2 * N + 1])
+        return num, den, out[2 * N + 2:4 * N + 2], (num / den, out[8 * N + 2:].reshape(N, N),
+                                                     out[4 * N + 2:6 * N + 2],
+                                                     out[6 * N + 2:8 * N + 2])
+    n = 2 * N + 1
+    if not motion.free:
+        motion.ensure(float(y[-1]))
+    out = np.empty(3 * N + 4 + 3 * n + N * N)
+    e, u, meff = st.addresses(st.MOTION)
+    lib().end_point_motion(N, motion.address(), float(st.a[-1]), L + mat, Q + row, dQ + row,
+                           S + mat, e + row, u + row, meff + 8 * (s - 1), hydro.Kalpha,
+                           float(gamma), _checked(y, (n,)), _addr(out))
+    num, den = float(out[2 * N]), float(out[2 * N + 1])
+    o = 2 * N + 4
+    slope, uu, g = out[o:o + n], out[o + n:o + 2 * n], out[o + 2 * n:o + 3 * n]
+    wt = out[o + 3 * n:o + 3 * n + N]
+    return num, den, slope, (num / den, out[o + 3 * n + N:].reshape(N, N), uu, g, wt)
 
 
-def wagner(b, bdot, Q, dQ):
-    """The numerator and denominator of (3.37) at K points, in C (radau_kernel.c `wagner`,
-    the function the stage right-hand sides and the end point call): the mirror of
-    dynamics.wagner.contact_speed, compared with it by tests/test_kernel.py."""
+def wagner(b, bdot, Q, dQ, v=None):
+    """The numerator and denominator of (3.37), (M9) at K points (v the K speeds, 1 if
+    None), in C (radau_kernel.c `wagner`, the function the stage right-hand sides and the
+    end point call): the mirror of dynamics.wagner.contact_speed, compared with it by
+    tests/test_kernel.py."""
     arrays = [np.ascontiguousarray(x, dtype=float) for x in (b, bdot, Q, dQ)]
     K, N = arrays[0].shape
     num, den = np.empty(K), np.empty(K)
-    lib().wagner(K, N, *(_checked(x, (K, N)) for x in arrays), _addr(num), _addr(den))
+    va = None if v is None else _checked(np.ascontiguousarray(v, dtype=float), (K,))
+    lib().wagner(K, N, *(_checked(x, (K, N)) for x in arrays), va, _addr(num), _addr(den))
     return num, den
+
+
+class MotionArrays:
+    """An entry motion as the kernel reads it (radau_kernel.c read_motion): one array of
+    doubles, kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c, 2 pi / gamma, the
+    number of pieces n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed
+    speed (motion.Pieces); built from ImpactSystem.compiled_inputs' motion. A prescribed
+    speed's pieces may grow (a callable sampled as far as asked, an input extended step by
+    step): the array is made again whenever their number changed."""
+
+    KINDS = {"free": 1, "prescribed": 2}
+
+    def __init__(self, motion: dict, gamma: float):
+        self.kind = motion["kind"]
+        self.free = self.kind == "free"
+        self.P = np.ascontiguousarray(motion["P"], dtype=float)
+        self.P_address = self.P.ctypes.data
+        self.mu = float(motion.get("mu", math.inf)) if self.free else 0.0
+        self.pieces = motion.get("pieces")
+        self.header = np.array([self.KINDS[self.kind], self.mu, motion.get("G", 0.0),
+                                motion.get("v_contact", 1.0), motion.get("t_contact", 0.0),
+                                2 * math.pi / gamma])
+        self._count = None
+        self._pack()
+
+    def _pack(self):
+        p = self.pieces
+        if p is None:
+            breaks, coef = [0.0], np.zeros((0, 4))
+        else:
+            breaks, coef = p.breaks, p.coef
+        self._count = len(breaks)
+        self.array = np.concatenate([self.header, [len(breaks) - 1], breaks,
+                                     np.ravel(coef)]).astype(float)
+        self._address = self.array.ctypes.data
+
+    def address(self) -> int:
+        """The array's address, made again first if the pieces changed."""
+        if self.pieces is not None and len(self.pieces.breaks) != self._count:
+            self._pack()
+        return self._address
+
+    def ensure(self, t: float) -> None:
+        """Extend a prescribed speed to t (Pieces.ensure: MotionError past a fixed end)."""
+        p = self.pieces
+        p.ensure(t)
+        if len(p.coef) == 0:
+            raise MotionError(f"the prescribed speed has no pieces yet, asked for t = {t!r} "
+                              "(in units of T_sc)")
+        self.address()
+
+
+def prescribed_speed(motion: MotionArrays, t):
+    """v(t) and v'(t) of a prescribed speed in C (radau_kernel.c speed_at, the function the
+    stage right-hand sides and the end point call), for the test against Pieces.values."""
+    t = np.ascontiguousarray(t, dtype=float)
+    v, vd = np.empty(len(t)), np.empty(len(t))
+    if lib().prescribed_speed(len(t), motion.address(), _addr(t), _addr(v), _addr(vd)):
+        raise ValueError("Radau kernel: not a prescribed speed with pieces")
+    return v, vd

@@ -191,14 +191,17 @@ def _lu_solve(lu_piv, b):
 class CompiledBackend:
     """The same iteration in C (kernel.py): the stage tables, the Newton iteration, the
     error estimate and the end point; the iteration matrices reduced to N x N with a rank-one
-    update. The Jacobian is kept in parts (a', M0, u, g) (ImpactSystem.jacobian_parts)."""
+    update. The Jacobian is kept in parts (a', M0, u, g), with motion (a', G^-1, u, g, w)
+    (ImpactSystem.jacobian_parts). Constant speed (y = (b, q)) and the entry motions
+    (y = (b, p, t)) run the same calls; the system's compiled_inputs say which."""
 
     name = "compiled"
 
     def __init__(self, system, k: dict):
         self.sys, self.k = system, k
-        hydro, K_alpha, self.gamma = system.compiled_inputs()
+        hydro, K_alpha, self.gamma, motion = system.compiled_inputs()
         self.hydro = kernel.HydroArrays(hydro, K_alpha)
+        self.motion = None if motion is None else kernel.MotionArrays(motion, self.gamma)
         self.K_alpha = K_alpha
         self.method = kernel.MethodArrays(k)
         self._stage_key = self._stages = self._stage_end = None
@@ -206,7 +209,7 @@ class CompiledBackend:
     def stage_tables(self, a):
         key = a.tobytes()
         if key != self._stage_key:
-            self._stages = kernel.stage_tables(self.hydro, self.gamma, a)
+            self._stages = kernel.stage_tables(self.hydro, self.gamma, a, self.motion)
             self._stage_key, self._stage_end = key, float(a[-1])
         return self._stages
 
@@ -216,17 +219,17 @@ class CompiledBackend:
         if self._stages is None or self._stage_end != a:
             return self.sys.point(a, y)
         st, N = self._stages, self.hydro.N
-        c = kernel.end_point(st, self.hydro, self.gamma, y)
-        num, den = float(c[2 * N]), float(c[2 * N + 1])
-        parts = (num / den, c[8 * N + 2:].reshape(N, N), c[4 * N + 2:6 * N + 2],
-                 c[6 * N + 2:8 * N + 2])
-        return Point(a, np.array(y, dtype=float), float(wagner_time(a, y[:N], st.view("Q")[-1])),
-                     num, den, c[2 * N + 2:4 * N + 2].copy(), parts)
+        num, den, slope, parts = kernel.end_point(st, self.hydro, self.gamma, y, self.motion)
+        if self.motion is None:
+            t = float(wagner_time(a, y[:N], st.view("Q")[-1])) + self.sys.t0
+        else:
+            t = float(y[-1])
+        return Point(a, np.array(y, dtype=float), t, num, den, slope.copy(), parts)
 
     def jacobian(self, a, y, end=None):
-        """(a', M0, u, g) at (a, y): those the step's end point `end` carries if it is at
-        (a, y) (part of the stepper's saved state, so a restored run repeats them), else the
-        system's."""
+        """The Jacobian's parts at (a, y): those the step's end point `end` carries if it is
+        at (a, y) (part of the stepper's saved state, so a restored run repeats them), else
+        the system's."""
         if end is not None and end.parts is not None and end.a == a and np.array_equal(end.y, y):
             return end.parts
         return self.sys.jacobian_parts(a, y)
@@ -234,7 +237,7 @@ class CompiledBackend:
     def factor(self, J, h):
         k = self.k
         sv = np.concatenate([[k["mu_real"] / h], k["mu_complex"] / h])
-        return kernel.factor(sv, *J, self.K_alpha)
+        return kernel.factor(sv, J, self.K_alpha)
 
     def solve_real(self, LU, r):
         return kernel.solve(LU, 0, r)
@@ -244,15 +247,15 @@ class CompiledBackend:
         status, Z, n_iter, rate, nfev, err, err_norm, ZE, scale = kernel.attempt(
             self.method, st.LU, stages, self.hydro, self.gamma, h, st.y, st.f,
             st.Z_prev if extrapolate else None, st.h_prev if extrapolate else 1.0,
-            st.rtol, st.atol_blocks, st.newton_tol, NEWTON_MAXITER)
+            st.rtol, st.atol_blocks, st.newton_tol, NEWTON_MAXITER, self.motion)
         return (status == 1, Z, (None if status < 0 else rate), err, err_norm, ZE, scale,
                 n_iter, nfev)
 
 
 def backend_for(system, k: dict, kind: str = "auto"):
     """kind "auto": the compiled backend where the kernel is available and the system can be
-    compiled (it offers compiled_inputs and jacobian_parts), numpy otherwise; "numpy":
-    numpy."""
+    compiled (it offers compiled_inputs and jacobian_parts: the impact stage at constant
+    speed and with either entry motion), numpy otherwise; "numpy": numpy."""
     if kind == "auto" and getattr(system, "compiled_inputs", lambda: None)() is not None \
             and kernel.available():
         return CompiledBackend(system, k)

@@ -18,6 +18,14 @@
    2N x 2N factorisation, and every call is a loop over small arrays with no interpreter in
    it: on these 20 x 20 problems the numpy version spends most of its time in call overhead.
 
+   With an entry motion (docs/physics.md "Entry motion", M.7) the unknowns are y = (b, p, t),
+   n = 2N + 1: the stage right-hand sides take b' and v from the momenta (M21) (free drop:
+   one more Cholesky solve and two dot products; prescribed speed: v(t) from its cubic
+   pieces), and the linear part gains the t column wt with M0 = G^-1 (M23). Its t row is
+   zero, so x_t = r_t / s and the same N x N elimination runs with r_b + wt x_t / a' in place
+   of r_b; Sherman-Morrison then works on vectors of length 2N + 1. At constant speed every
+   operation is the one it was before the motions existed (NULL motion, n = 2N).
+
    Arrays are row-major (C order), complex numbers are numpy's complex128 (two doubles).
    Every function returns 0 on success; the caller checks shapes and dtypes. */
 
@@ -29,27 +37,87 @@
 typedef double complex cplx;
 
 #define PI_4 0.78539816339744830962
+#define PI 3.14159265358979323846
 
 static double cabs1(cplx z) { return fabs(creal(z)) + fabs(cimag(z)); }
 
-/* (3.37): num = 1 - Q.bdot and den = pi/4 + Q'.b (dynamics/wagner.py contact_speed). */
+/* (3.37), (M9): num = v - Q.bdot and den = pi/4 + Q'.b (dynamics/wagner.py contact_speed;
+   v = 1 at constant speed). */
 static void contact_speed(int N, const double *b, const double *bdot, const double *Q,
-                          const double *dQ, double *num, double *den)
+                          const double *dQ, double v, double *num, double *den)
 {
-    double nu = 1.0, de = PI_4;
+    double nu = v, de = PI_4;
     for (int r = 0; r < N; r++) { nu -= Q[r] * bdot[r]; de += dQ[r] * b[r]; }
     *num = nu;
     *den = de;
 }
 
-/* contact_speed at K points (rows of K x N arrays), for the test against the Python one. */
+/* contact_speed at K points (rows of K x N arrays, speeds v (K), 1 if v is NULL), for the
+   test against the Python one. */
 int wagner(int K, int N, const double *b, const double *bdot, const double *Q,
-           const double *dQ, double *num, double *den)
+           const double *dQ, const double *v, double *num, double *den)
 {
     for (int k = 0; k < K; k++) {
         size_t o = (size_t)k * N;
-        contact_speed(N, b + o, bdot + o, Q + o, dQ + o, num + k, den + k);
+        contact_speed(N, b + o, bdot + o, Q + o, dQ + o, v ? v[k] : 1.0, num + k, den + k);
     }
+    return 0;
+}
+
+/* The entry motion (model/dynamics/motion.py BoundMotion, ImpactSystem.compiled_inputs),
+   read from one array of doubles: kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c,
+   2 pi / gamma, the number of pieces n_p, then the n_p + 1 breaks and n_p x 4 coefficients
+   c0..c3 of the prescribed speed v(t) = c0 + c1 s + c2 s^2 + c3 s^3, s = t - t_i (Pieces).
+   NULL: the constant speed of the paper, y = (b, q); otherwise y = (b, p, t). */
+typedef struct {
+    int kind, np;
+    double mu, G, v_c, t_c, c2pg;
+    const double *breaks, *coef;
+} Motion;
+
+enum { FREE_DROP = 1, PRESCRIBED = 2 };
+
+static void read_motion(const double *m, Motion *mo)
+{
+    mo->kind = (int)m[0];
+    mo->mu = m[1];
+    mo->G = m[2];
+    mo->v_c = m[3];
+    mo->t_c = m[4];
+    mo->c2pg = m[5];
+    mo->np = (int)m[6];
+    mo->breaks = m + 7;
+    mo->coef = m + 8 + mo->np;
+}
+
+/* v(t) and v'(t) of a prescribed speed (Pieces.values): the piece of the last break <= t,
+   clipped to the first and the last piece, found by bisection. */
+static void speed_at(const Motion *mo, double t, double *v, double *vd)
+{
+    int lo = 0, hi = mo->np;
+    while (hi - lo > 1) {
+        int mid = (lo + hi) / 2;
+        if (mo->breaks[mid] <= t) lo = mid; else hi = mid;
+    }
+    const double *c = mo->coef + 4 * (size_t)lo;
+    double s = t - mo->breaks[lo];
+    *v = c[0] + s * (c[1] + s * (c[2] + s * c[3]));
+    if (vd) *vd = c[1] + s * (2.0 * c[2] + s * 3.0 * c[3]);
+}
+
+/* Whether a prescribed speed is known at t (Pieces.ensure would not need to add pieces). */
+static int speed_known(const Motion *mo, double t)
+{
+    return mo->np > 0 && !(t > mo->breaks[mo->np]);
+}
+
+/* speed_at for the test against the Python one (Pieces.values): v, v' at K times. */
+int prescribed_speed(int K, const double *mot, const double *t, double *v, double *vd)
+{
+    Motion mo;
+    read_motion(mot, &mo);
+    if (mo.kind != PRESCRIBED || mo.np < 1) return 1;
+    for (int k = 0; k < K; k++) speed_at(&mo, t[k], v + k, vd + k);
     return 0;
 }
 
@@ -104,44 +172,60 @@ static void lu_solve(int n, const cplx *LU, const int *piv, cplx *x)
     }
 }
 
-/* The iteration matrices of one factorisation: K systems s_k I - J, k = 0 the real one. */
+/* The iteration matrices of one factorisation: K systems s_k I - J, k = 0 the real one.
+   With motion (wt not NULL) y = (b, p, t) has n = 2N + 1 entries and the linear part
+   L = [[0, G, wt], [-K/alpha, 0, 0], [0, 0, 0]] its t column wt (ImpactSystem
+   jacobian_parts); M0 is then G^-1 (M_free for a free drop, M for a prescribed speed). */
 typedef struct {
-    int N, K;
+    int N, K, n;         /* n = 2N, or 2N + 1 with motion */
     const cplx *LU;      /* K x N x N: s_k^2 a'^2 M0 + K/alpha, factorised */
     const int *piv;      /* K x N */
     const cplx *sv;      /* K: s_k = mu_k / h */
-    const cplx *w;       /* K x 2N: (s_k I - L/a')^-1 u */
+    const cplx *w;       /* K x n: (s_k I - L/a')^-1 u */
     const cplx *den;     /* K: 1 + g.w_k */
     const double *M0;    /* N x N */
-    const double *g;     /* 2N */
+    const double *g;     /* n */
     double adot;
+    const double *wt;    /* N: the t column of L (db'/dt), NULL at constant speed */
 } Iter;
 
-/* x = (s I - L/a')^-1 r, without the rank-one term; tmp has N entries. */
+/* x = (s I - L/a')^-1 r, without the rank-one term; tmp has 2N entries. With the t column
+   (docs/physics.md, end of M.7): the t row of L is zero, so x_t = r_t / s, and the b, p rows
+   are the constant-speed elimination with r_b replaced by r_b + wt x_t / a'. */
 static void solve_linear(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
 {
     int N = it->N;
     cplx s = it->sv[k];
     double ad = it->adot;
     const double *M0 = it->M0;
+    const cplx *rb = r;
+    cplx xt = 0.0;
+    if (it->wt) {
+        cplx *rt = tmp + N;
+        xt = r[2 * N] / s;
+        cplx c = xt / ad;
+        for (int j = 0; j < N; j++) rt[j] = r[j] + c * it->wt[j];
+        rb = rt;
+    }
     for (int i = 0; i < N; i++) {
         cplx acc = 0.0;
-        for (int j = 0; j < N; j++) acc += M0[i * N + j] * r[j];
+        for (int j = 0; j < N; j++) acc += M0[i * N + j] * rb[j];
         x[i] = ad * r[N + i] + s * ad * ad * acc;
     }
     lu_solve(N, it->LU + (size_t)k * N * N, it->piv + (size_t)k * N, x);
-    for (int j = 0; j < N; j++) tmp[j] = s * x[j] - r[j];
+    for (int j = 0; j < N; j++) tmp[j] = s * x[j] - rb[j];
     for (int i = 0; i < N; i++) {
         cplx acc = 0.0;
         for (int j = 0; j < N; j++) acc += M0[i * N + j] * tmp[j];
         x[N + i] = ad * acc;
     }
+    if (it->wt) x[2 * N] = xt;
 }
 
-/* x = (s_k I - J)^-1 r by Sherman-Morrison (x may not alias r). */
+/* x = (s_k I - J)^-1 r by Sherman-Morrison (x may not alias r; tmp has 2N entries). */
 static void solve_iter(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
 {
-    int n = 2 * it->N;
+    int n = it->n;
     solve_linear(it, k, r, x, tmp);
     cplx gx = 0.0;
     for (int j = 0; j < n; j++) gx += it->g[j] * x[j];
@@ -165,11 +249,11 @@ static void chol_solve(int N, const double *L, double *x)
     }
 }
 
-/* x = Re (s_k I - J)^-1 r for a real r of length 2N; returns -1 out of memory. */
+/* x = Re (s_k I - J)^-1 r for a real r of length n; returns -1 out of memory. */
 static int solve_real(const Iter *it, int k, const double *r, double *x)
 {
-    int n = 2 * it->N;
-    cplx *buf = calloc((size_t)(2 * n + it->N), sizeof(cplx));
+    int n = it->n;
+    cplx *buf = calloc((size_t)(2 * n + 2 * it->N), sizeof(cplx));
     if (!buf) return -1;
     for (int j = 0; j < n; j++) buf[j] = r[j];
     solve_iter(it, k, buf, buf + n, buf + 2 * n);
@@ -178,18 +262,19 @@ static int solve_real(const Iter *it, int k, const double *r, double *x)
     return 0;
 }
 
-/* Factorise the K iteration matrices for s_k = sv[k]. u, g: 2N. Outputs LU, piv, w, den.
-   Returns 0, or 1 + k for a singular matrix k. */
-int radau_factor(int N, int K, const cplx *sv, double adot, const double *M0,
-                 const double *Kalpha, const double *u, const double *g,
+/* Factorise the K iteration matrices for s_k = sv[k]. u, g: n = 2N + extra (extra = 1 with
+   motion, then wt (N) is the t column of L). Outputs LU, piv, w, den. Returns 0, or 1 + k
+   for a singular matrix k. */
+int radau_factor(int N, int K, int extra, const cplx *sv, double adot, const double *M0,
+                 const double *Kalpha, const double *u, const double *g, const double *wt,
                  cplx *LU, int *piv, cplx *w, cplx *den)
 {
-    int n = 2 * N;
-    cplx *ur = malloc(sizeof(cplx) * (size_t)(n + N));
+    int n = 2 * N + extra;
+    cplx *ur = malloc(sizeof(cplx) * (size_t)(n + 2 * N));
     if (!ur) return -1;
     cplx *tmp = ur + n;
     for (int j = 0; j < n; j++) ur[j] = u[j];
-    Iter it = {N, K, LU, piv, sv, w, den, M0, g, adot};
+    Iter it = {N, K, n, LU, piv, sv, w, den, M0, g, adot, extra ? wt : NULL};
     for (int k = 0; k < K; k++) {
         cplx s2 = sv[k] * sv[k] * adot * adot;
         cplx *C = LU + (size_t)k * N * N;
@@ -207,12 +292,12 @@ int radau_factor(int N, int K, const cplx *sv, double adot, const double *M0,
 }
 
 /* x = Re (s_k I - J)^-1 r for a real r (the error estimate uses k = 0, the real mu). */
-int radau_solve(int N, int K, int k, const cplx *sv, double adot, const double *M0,
+int radau_solve(int N, int K, int extra, int k, const cplx *sv, double adot, const double *M0,
                 const double *g, const cplx *LU, const int *piv, const cplx *w,
-                const cplx *den, const double *r, double *x)
+                const cplx *den, const double *wt, const double *r, double *x)
 {
     if (k < 0 || k >= K) return 1;
-    Iter it = {N, K, LU, piv, sv, w, den, M0, g, adot};
+    Iter it = {N, K, 2 * N + extra, LU, piv, sv, w, den, M0, g, adot, extra ? wt : NULL};
     return solve_real(&it, k, r, x);
 }
 
@@ -233,7 +318,7 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
         for (int r = 0; r < N; r++) Fi[r] = q[r] - gamma * fi[r];
         chol_solve(N, Li, Fi);                              /* db/dt = M^-1 (q - gamma f) */
         double num, den;
-        contact_speed(N, b, Fi, Qi, dQi, &num, &den);
+        contact_speed(N, b, Fi, Qi, dQi, 1.0, &num, &den);
         if (!(num > 0.0) || !isfinite(num * den)) return 1;
         double inv_adot = den / num;
         for (int r = 0; r < N; r++) {
@@ -247,26 +332,101 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
     return 0;
 }
 
+/* The stage tables of a motion system (stage_tables with P): e = P - gamma f, u = M^-1 e and,
+   for a free drop, m_eff = mu + 4 a^3 / 3 - (2 pi / gamma) e.u, at each stage. */
+typedef struct {
+    const double *e, *u, *meff;
+} MotionTables;
+
+/* b' and v from the momenta at one point (ImpactSystem._velocities, (M21)): x1 = M^-1 p,
+   free drop v = (Pi + (2 pi/gamma) e.x1) / m_eff with Pi = mu (v_c + G (t - t_c)) (M19),
+   prescribed v = v(t); b' = x1 + u v. bdot receives b', *v the speed. */
+static void velocities(int N, const Motion *mo, const double *L, const double *e,
+                       const double *u, double meff, const double *p, double t, double *bdot,
+                       double *v)
+{
+    for (int r = 0; r < N; r++) bdot[r] = p[r];
+    chol_solve(N, L, bdot);                                    /* x1 = M^-1 p */
+    double vv;
+    if (mo->kind == FREE_DROP) {
+        double ex = 0.0;
+        for (int r = 0; r < N; r++) ex += e[r] * bdot[r];
+        double Pi = mo->mu * (mo->v_c + mo->G * (t - mo->t_c));
+        vv = (Pi + mo->c2pg * ex) / meff;
+    } else {
+        speed_at(mo, t, &vv, NULL);
+    }
+    for (int r = 0; r < N; r++) bdot[r] += u[r] * vv;
+    *v = vv;
+}
+
+/* dy/da at the s stages with motion, y = (b, p, t) (ImpactSystem.rhs, (M22)):
+   dy/da = (b', -K b / alpha, 1) / a' with a' from (M9). Returns 1 as stage_rhs does, and -3
+   (with *t_need the largest stage time) if a prescribed speed is not known that far yet: the
+   caller adds pieces (Pieces.ensure) and repeats the attempt. */
+static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *mt,
+                            const double *L, const double *Q, const double *dQ,
+                            const double *Kalpha, const double *y, const double *Z, double *F,
+                            double *Y, double *t_need)
+{
+    int n = 2 * N + 1;
+    if (mo->kind == PRESCRIBED) {
+        double tmax = -INFINITY;
+        int known = 1;
+        for (int i = 0; i < s; i++) {
+            double t = y[2 * N] + Z[(size_t)i * n + 2 * N];
+            if (t > tmax) tmax = t;
+            if (!speed_known(mo, t)) known = 0;
+        }
+        if (!known) { *t_need = tmax; return -3; }
+    }
+    for (int i = 0; i < s; i++) {
+        const double *Zi = Z + (size_t)i * n;
+        for (int j = 0; j < n; j++) Y[j] = y[j] + Zi[j];
+        const double *b = Y, *p = Y + N;
+        const double *Qi = Q + (size_t)i * N, *dQi = dQ + (size_t)i * N;
+        double *Fi = F + (size_t)i * n;
+        double v, num, den;
+        velocities(N, mo, L + (size_t)i * N * N, mt->e + (size_t)i * N, mt->u + (size_t)i * N,
+                   mt->meff ? mt->meff[i] : 0.0, p, Y[2 * N], Fi, &v);
+        contact_speed(N, b, Fi, Qi, dQi, v, &num, &den);
+        if (!(num > 0.0) || !isfinite(num * den)) return 1;
+        double inv_adot = den / num;
+        for (int r = 0; r < N; r++) {
+            double acc = 0.0;
+            for (int c = 0; c < N; c++) acc += Kalpha[r * N + c] * b[c];
+            Fi[N + r] = -acc * inv_adot;
+            Fi[r] *= inv_adot;
+        }
+        Fi[2 * N] = inv_adot;
+        for (int j = 0; j < n; j++) if (!isfinite(Fi[j])) return 1;
+    }
+    return 0;
+}
+
 /* NumpyBackend._newton: simplified Newton in the eigen-coordinates W = V^-1 Z of A^-1.
    Z (s x 2N) holds the starting guess and receives the last iterate. m = (s - 1) / 2.
    out[0] = iterations completed, out[1] = last rate (NaN before the second), out[2] = stage
    evaluations. Returns 1 converged, 0 not converged, -1 a stage with a' <= 0 or not finite,
-   -2 out of memory. */
+   -2 out of memory, -3 a prescribed speed not known as far as a stage's time (*t_need).
+   With motion (mo not NULL) y = (b, p, t) and the stage right-hand sides are
+   stage_rhs_motion's. */
 static int newton_iter(int s, int N, int m, const double *L, const double *Q, const double *dQ,
                  const double *f, const double *Kalpha, double gamma, const double *y,
                  double *Z, const double *VI_r, const double *V_r, const cplx *VI_c,
                  const cplx *V_c, const cplx *sv, double adot, const double *M0,
                  const double *g, const cplx *LU, const int *piv, const cplx *w,
-                 const cplx *den, const double *scale, double tol, int maxiter, double *out)
+                 const cplx *den, const double *wt, const Motion *mo, const MotionTables *mt,
+                 const double *scale, double tol, int maxiter, double *out, double *t_need)
 {
-    int n = 2 * N, K = m + 1;
-    size_t nd = (size_t)s * n + n, nc = (size_t)K * n * 3 + N;
+    int n = 2 * N + (mo ? 1 : 0), K = m + 1;
+    size_t nd = (size_t)s * n + n, nc = (size_t)K * n * 3 + 2 * N;
     double *dbuf = malloc(sizeof(double) * nd);
     cplx *cbuf = malloc(sizeof(cplx) * nc);
     if (!dbuf || !cbuf) { free(dbuf); free(cbuf); return -2; }
     double *F = dbuf, *Y = F + (size_t)s * n;
     cplx *W = cbuf, *R = W + (size_t)K * n, *D = R + (size_t)K * n, *tmpc = D + (size_t)K * n;
-    Iter it = {N, K, LU, piv, sv, w, den, M0, g, adot};
+    Iter it = {N, K, n, LU, piv, sv, w, den, M0, g, adot, mo ? wt : NULL};
     /* W[0] the real coordinates (imaginary part 0), W[1..m] the complex ones */
     for (int j = 0; j < n; j++) {
         double acc = 0.0;
@@ -282,8 +442,14 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
     double dW_old = -1.0, rate = NAN;
     int status = 0, done = 0, nfev = 0;
     for (int iter = 0; iter < maxiter; iter++) {
+        int bad = mo ? stage_rhs_motion(s, N, mo, mt, L, Q, dQ, Kalpha, y, Z, F, Y, t_need)
+                     : stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y);
+        if (bad == -3) {
+            status = -3;
+            break;
+        }
         nfev += s;
-        if (stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y)) {
+        if (bad) {
             status = -1;
             break;
         }
@@ -343,11 +509,15 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
    HydroTables.at gives, and L where ImpactSystem.tables_at takes M^-1): Chebyshev panels
    of degree `order` for (Q, Q')
    (coef_QdQ: P x (order+1) x 2N, interleaved) and Q (coef_Q: P x (order+1) x N), and S, f
-   as their values at the panel breaks plus a G-point Gauss rule from the break to a. */
+   as their values at the panel breaks plus a G-point Gauss rule from the break to a.
+   With motion (Pm = int psi r dr, N, not NULL) also e = Pm - gamma f and u = M^-1 e, and
+   with meff not NULL (a free drop of mass mu) m_eff = mu + 4 a^3/3 - (2 pi/gamma) e.u
+   (ImpactSystem._velocities). */
 int stage_tables(int s, int N, int P, int order, int G, const double *a, const double *breaks,
                  const double *coef_QdQ, const double *coef_Q, const double *S_breaks,
                  const double *f_breaks, const double *gs, const double *gw, double gamma,
-                 double *Q, double *dQ, double *f, double *S, double *L)
+                 double *Q, double *dQ, double *f, double *S, double *L, const double *Pm,
+                 double mu, double *e, double *u, double *meff)
 {
     int nb = order + 1;
     double *T = malloc(sizeof(double) * ((size_t)nb + (size_t)G * N + (size_t)G));
@@ -429,6 +599,15 @@ int stage_tables(int s, int N, int P, int order, int G, const double *a, const d
             if (info) break;
             for (int c = r + 1; c < N; c++) Li[r * N + c] = 0.0;
         }
+        if (info || !Pm) continue;
+        double *ei = e + (size_t)i * N, *ui = u + (size_t)i * N;
+        for (int r = 0; r < N; r++) { ei[r] = Pm[r] - gamma * fi[r]; ui[r] = ei[r]; }
+        chol_solve(N, Li, ui);
+        if (meff) {
+            double eu = 0.0;
+            for (int r = 0; r < N; r++) eu += ei[r] * ui[r];
+            meff[i] = mu + (4.0 / 3.0) * (x * x * x) - (2.0 * PI / gamma) * eu;
+        }
     }
     free(T);
     return info;
@@ -450,7 +629,7 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     chol_solve(N, L, bdot);
     chol_solve(N, L, MQ);
     double num, den;
-    contact_speed(N, b, bdot, Q, dQ, &num, &den);
+    contact_speed(N, b, bdot, Q, dQ, 1.0, &num, &den);
     out[2 * N] = num;
     out[2 * N + 1] = den;
     double adot = num / den;
@@ -469,10 +648,69 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
     return 0;
 }
 
-/* The error scale of RadauIIA.scale: per block (b, then q), max(atol, rtol * largest entry
-   of the block in y0 and y1). */
-static void block_scale(int N, const double *y0, const double *y1, double rtol, double atol_b,
-                        double atol_q, double *scale)
+/* end_point with motion, y = (b, p, t), n = 2N + 1 (ImpactSystem.point and jacobian_parts
+   (M23) there; e, u, meff of the stage tables, a the abscissa). out (3N + 4 + 3n + N^2
+   values): db/dt (N), M^-1 Q (N), num, den, v, v' (v' = dv/dt at fixed p: mu G / m_eff for
+   a free drop, the prescribed v'(t)), the slope dy/da (n), u = (dy/dt) / a'^2 (n),
+   g = grad a' (n), the t column wt = u_e dv/dt (N) and G^-1 (N x N): M_free = M - (2 pi/
+   gamma) e e^T / (mu + 4 a^3/3) for a free drop (M17c), M for a prescribed speed. The
+   prescribed speed must be known at t (Pieces.ensure first); nothing else is checked. */
+int end_point_motion(int N, const double *mot, double a, const double *L, const double *Q,
+                     const double *dQ, const double *S, const double *e, const double *ue,
+                     const double *meff, const double *Kalpha, double gamma, const double *y,
+                     double *out)
+{
+    Motion mo;
+    read_motion(mot, &mo);
+    int n = 2 * N + 1;
+    const double *b = y, *p = y + N;
+    double t = y[2 * N];
+    double *bdot = out, *MQ = out + N, *slope = out + 2 * N + 4, *u = slope + n;
+    double *g = u + n, *wt = g + n, *Gi = wt + N;
+    double m_eff = mo.kind == FREE_DROP ? meff[0] : 0.0;
+    double v, dv_dt;
+    velocities(N, &mo, L, e, ue, m_eff, p, t, bdot, &v);
+    if (mo.kind == FREE_DROP) dv_dt = mo.mu * mo.G / m_eff;
+    else speed_at(&mo, t, &v, &dv_dt);
+    for (int r = 0; r < N; r++) MQ[r] = Q[r];
+    chol_solve(N, L, MQ);
+    double num, den;
+    contact_speed(N, b, bdot, Q, dQ, v, &num, &den);
+    out[2 * N] = num;
+    out[2 * N + 1] = den;
+    out[2 * N + 2] = v;
+    out[2 * N + 3] = dv_dt;
+    double adot = num / den, Qu = 0.0;
+    for (int r = 0; r < N; r++) Qu += Q[r] * ue[r];
+    for (int r = 0; r < N; r++) {
+        double kb = 0.0;
+        for (int c = 0; c < N; c++) kb += Kalpha[r * N + c] * b[c];
+        slope[r] = bdot[r] / adot;
+        slope[N + r] = -kb / adot;
+        u[r] = bdot[r] / (adot * adot);
+        u[N + r] = -kb / (adot * adot);
+        wt[r] = ue[r] * dv_dt;
+        double dv_dp = mo.kind == FREE_DROP ? mo.c2pg * ue[r] / m_eff : 0.0;
+        g[r] = -(num / (den * den)) * dQ[r];
+        g[N + r] = (dv_dp * (1.0 - Qu) - MQ[r]) / den;
+    }
+    slope[2 * N] = 1.0 / adot;
+    u[2 * N] = 1.0 / (adot * adot);
+    g[2 * N] = dv_dt * (1.0 - Qu) / den;
+    for (int r = 0; r < N * N; r++) Gi[r] = gamma * S[r];
+    for (int r = 0; r < N; r++) Gi[r * N + r] += 1.0;
+    if (mo.kind == FREE_DROP) {
+        double c = mo.c2pg / (mo.mu + (4.0 / 3.0) * (a * a * a));
+        for (int r = 0; r < N; r++)
+            for (int k = 0; k < N; k++) Gi[r * N + k] -= c * e[r] * e[k];
+    }
+    return 0;
+}
+
+/* The error scale of RadauIIA.scale: per block (b, then q or p, then t with motion:
+   extra = 1), max(atol, rtol * largest entry of the block in y0 and y1). */
+static void block_scale(int N, int extra, const double *y0, const double *y1, double rtol,
+                        double atol_b, double atol_q, double atol_t, double *scale)
 {
     double sb = 0.0, sq = 0.0;
     for (int j = 0; j < N; j++) {
@@ -482,6 +720,7 @@ static void block_scale(int N, const double *y0, const double *y1, double rtol, 
     sb = fmax(atol_b, rtol * sb);
     sq = fmax(atol_q, rtol * sq);
     for (int j = 0; j < N; j++) { scale[j] = sb; scale[N + j] = sq; }
+    if (extra) scale[2 * N] = fmax(atol_t, rtol * fmax(fabs(y0[2 * N]), fabs(y1[2 * N])));
 }
 
 /* One attempt of a Radau IIA step of size h from y, as RadauIIA.step makes it, on the stage
@@ -490,19 +729,29 @@ static void block_scale(int N, const double *y0, const double *y1, double rtol, 
    converged, the embedded error estimate.
 
    meth: nodes c, VI_real, V_real, VI_complex, V_complex, error weights, dense matrix.
-   vec (3 x 2N out): the filtered error, Z^T e / h and the error scale. out (4): iterations,
-   last rate (NaN before the second), stage evaluations, error norm.
+   With motion (mot not NULL, read_motion) y = (b, p, t) has n = 2N + 1 entries, wt is the t
+   column of the iteration matrices and e, u, meff (NULL but for a free drop) are the stage
+   tables of the motion; otherwise n = 2N and these are not read.
+   vec (3 x n out): the filtered error, Z^T e / h and the error scale. out (5): iterations,
+   last rate (NaN before the second), stage evaluations, error norm, and with status -3 the
+   time the prescribed speed must reach.
    Returns 1 (converged, error estimated), 0 (Newton not converged), -1 (a stage with a' <= 0
-   or a value not finite), -2 (out of memory). */
+   or a value not finite), -2 (out of memory), -3 (a prescribed speed not known as far as a
+   stage's time out[4]: add pieces and repeat the attempt). */
 int radau_attempt(int s, int N, int m, double h, double h_prev, const void *const *meth,
                   const double *Kalpha, double gamma, const double *y, const double *f0,
                   const double *Zprev, const cplx *sv, double adot, const double *M0,
                   const double *g, const cplx *LU, const int *piv, const cplx *w,
-                  const cplx *den, double rtol, double atol_b, double atol_q, double tol,
-                  int maxiter, const double *Q, const double *dQ, const double *f,
-                  const double *L, double *Z, double *vec, double *out)
+                  const cplx *den, const double *wt, double rtol, double atol_b,
+                  double atol_q, double atol_t, double tol, int maxiter, const double *Q,
+                  const double *dQ, const double *f, const double *L, const double *mot,
+                  const double *e, const double *u, const double *meff, double *Z,
+                  double *vec, double *out)
 {
-    int n = 2 * N;
+    Motion mo;
+    MotionTables mt = {e, u, meff};
+    if (mot) read_motion(mot, &mo);
+    int extra = mot ? 1 : 0, n = 2 * N + extra;
     const double *c = meth[0], *ew = meth[5], *D = meth[6];
     /* starting guess */
     if (Zprev) {
@@ -524,22 +773,23 @@ int radau_attempt(int s, int N, int m, double h, double h_prev, const void *cons
         memset(Z, 0, sizeof(double) * (size_t)s * n);
     }
     double *err = vec, *ZE = vec + n, *scale = vec + 2 * n;
-    block_scale(N, y, y, rtol, atol_b, atol_q, scale);
+    block_scale(N, extra, y, y, rtol, atol_b, atol_q, atol_t, scale);
+    out[4] = NAN;
     int status = newton_iter(s, N, m, L, Q, dQ, f, Kalpha, gamma, y, Z, meth[1], meth[2],
-                             meth[3], meth[4], sv, adot, M0, g, LU, piv, w, den, scale, tol,
-                             maxiter, out);
+                             meth[3], meth[4], sv, adot, M0, g, LU, piv, w, den, wt,
+                             mot ? &mo : NULL, &mt, scale, tol, maxiter, out, out + 4);
     out[3] = NAN;
     if (status != 1) return status;
     const double *z1 = Z + (size_t)(s - 1) * n;
     double *y1 = err;                          /* y1 first, in the space of err */
     for (int j = 0; j < n; j++) y1[j] = y[j] + z1[j];
-    block_scale(N, y, y1, rtol, atol_b, atol_q, scale);
+    block_scale(N, extra, y, y1, rtol, atol_b, atol_q, atol_t, scale);
     for (int j = 0; j < n; j++) {
         double acc = 0.0;
         for (int i = 0; i < s; i++) acc += Z[(size_t)i * n + j] * ew[i];
         ZE[j] = acc / h;
     }
-    Iter it = {N, m + 1, LU, piv, sv, w, den, M0, g, adot};
+    Iter it = {N, m + 1, n, LU, piv, sv, w, den, M0, g, adot, mot ? wt : NULL};
     double *err0 = y1;                        /* y1 is no longer needed: f0 + Z^T e / h */
     for (int j = 0; j < n; j++) err0[j] = f0[j] + ZE[j];
     double *filtered = malloc(sizeof(double) * (size_t)n);
