@@ -38,8 +38,8 @@ from ..core.cache import cache_dir
 from ..dynamics.motion import MotionError
 
 __all__ = ["lib", "available", "origin", "describe", "factor", "solve", "attempt", "stage_tables",
-           "end_point", "wagner", "prescribed_speed", "MotionArrays", "build_library",
-           "library_name", "SOURCE"]
+           "end_point", "stage_rhs", "wagner", "prescribed_speed", "MotionArrays",
+           "build_library", "library_name", "SOURCE"]
 
 SOURCE = Path(__file__).with_name("radau_kernel.c")
 # -fcx-fortran-rules: complex products without the NaN/Inf recovery of C99 Annex G, which
@@ -122,6 +122,7 @@ def _load(path: Path):
         "end_point_motion": [_i, _p, _d] + [_p] * 8 + [_d, _p, _p],
         "wagner": [_i, _i] + [_p] * 7,
         "prescribed_speed": [_i] + [_p] * 4,
+        "stage_rhs_at": [_i, _i, _p, _d] + [_p] * 12,
     }
     for name, argtypes in signatures.items():
         fn = getattr(cdll, name)
@@ -399,6 +400,15 @@ class MethodArrays:
         self.address = self.pointers.ctypes.data
 
 
+def _motion_tables(st: StageTables, motion):
+    """The addresses of e, u and m_eff (None but for a free drop), or three None at constant
+    speed: the last arguments of the C calls that evaluate the stages."""
+    if motion is None:
+        return None, None, None
+    e, u, meff = st.addresses(st.MOTION)
+    return e, u, meff if motion.free else None
+
+
 def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro: HydroArrays,
             gamma, h, y, f0, Z_prev, h_prev, rtol, atol_blocks, tol, maxiter, motion=None):
     """RadauIIA._attempt in C: the starting guess (Z_prev extrapolated, or 0 if Z_prev is
@@ -418,9 +428,7 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
     out = np.empty(5)
     zp = None if Z_prev is None else _checked(Z_prev, (s, n))
     atol_t = float(atol_blocks[2]) if extra else 0.0
-    tabs = st.addresses(st.MOTION) if extra else (None, None, None)
-    if extra and not motion.free:
-        tabs = tabs[:2] + (None,)
+    tabs = _motion_tables(st, motion)
     while True:
         status = lib().radau_attempt(
             s, N, method.m, float(h), float(h_prev), method.address, hydro.Kalpha,
@@ -468,6 +476,29 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
     slope, uu, g = out[o:o + n], out[o + n:o + 2 * n], out[o + 2 * n:o + 3 * n]
     wt = out[o + 3 * n:o + 3 * n + N]
     return num, den, slope, (num / den, out[o + 3 * n + N:].reshape(N, N), uu, g, wt)
+
+
+def stage_rhs(st: StageTables, hydro: HydroArrays, gamma, y, Z, motion=None):
+    """dy/da at the stages y + Z_i of st in C (radau_kernel.c stage_rhs or stage_rhs_motion,
+    what the Newton iteration evaluates), for the test against ImpactSystem.rhs: (s, n), or
+    None where a stage has a' <= 0 or a value that is not finite (ImpactSystem.rhs gives
+    NaN rows there). A prescribed speed is extended as far as the stages' times first."""
+    extra = 0 if motion is None else 1
+    s, N = st.s, st.N
+    n = 2 * N + extra
+    y = np.ascontiguousarray(y, dtype=float)
+    Z = np.ascontiguousarray(Z, dtype=float)
+    F, t_need = np.empty((s, n)), np.empty(1)
+    tabs = _motion_tables(st, motion)
+    while True:
+        status = lib().stage_rhs_at(s, N, hydro.Kalpha, float(gamma), _checked(y, (n,)),
+                                    _checked(Z, (s, n)), *st.addresses(("Q", "dQ", "f", "L")),
+                                    None if motion is None else motion.address(), *tabs,
+                                    _addr(F), _addr(t_need))
+        if status != -3:
+            break
+        motion.ensure(float(t_need[0]))
+    return F if status == 0 else None
 
 
 def wagner(b, bdot, Q, dQ, v=None):

@@ -404,6 +404,30 @@ static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *
     return 0;
 }
 
+/* The stage right-hand sides at Y_i = y + Z_i alone (stage_rhs or, with mot, stage_rhs_motion:
+   what the Newton iteration evaluates), for the test against ImpactSystem.rhs. Returns
+   their status (0, 1 a' <= 0 or not finite, -3 a prescribed speed not known at *t_need). */
+int stage_rhs_at(int s, int N, const double *Kalpha, double gamma, const double *y,
+                 const double *Z, const double *Q, const double *dQ, const double *f,
+                 const double *L, const double *mot, const double *e, const double *u,
+                 const double *meff, double *F, double *t_need)
+{
+    int n = 2 * N + (mot ? 1 : 0);
+    double *Y = malloc(sizeof(double) * (size_t)n);
+    if (!Y) return -2;
+    int status;
+    if (mot) {
+        Motion mo;
+        MotionTables mt = {e, u, meff};
+        read_motion(mot, &mo);
+        status = stage_rhs_motion(s, N, &mo, &mt, L, Q, dQ, Kalpha, y, Z, F, Y, t_need);
+    } else {
+        status = stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y);
+    }
+    free(Y);
+    return status;
+}
+
 /* NumpyBackend._newton: simplified Newton in the eigen-coordinates W = V^-1 Z of A^-1.
    Z (s x 2N) holds the starting guess and receives the last iterate. m = (s - 1) / 2.
    out[0] = iterations completed, out[1] = last rate (NaN before the second), out[2] = stage
