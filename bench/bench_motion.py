@@ -40,7 +40,6 @@ import statistics                                                     # noqa: E4
 import sys                                                            # noqa: E402
 from pathlib import Path                                              # noqa: E402
 
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
