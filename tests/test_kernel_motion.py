@@ -264,7 +264,7 @@ def test_pieces_added_from_outside_reach_the_kernel(monkeypatch):
             pieces.append(t1, [y0, d0, (3 * (y1 - y0) / h - 2 * d0 - d1) / h,
                                (d0 + d1 - 2 * (y1 - y0) / h) / h**2])
         later = solver.advance_to(1.2 * T1)
-        with pytest.raises(MotionError, match="known up to"):
+        with pytest.raises(MotionError, match="past the prescribed speed.s last sample"):
             model.Solver(CASE1, 20, rtol=1e-8,
                          motion=PrescribedSpeed(tau * T1, V1 * _v(tau))).advance_to(T1)
         runs[mode] = (solver.nsteps, first.F, later.F, later.V, later.b)
@@ -286,3 +286,41 @@ def test_constant_speed_from_a_height_runs_on_the_kernel(monkeypatch):
     assert abs(res_c.t_star - res_n.t_star) <= 1e-12 * res_n.t_star
     assert np.abs(res_c.F - res_n.F).max() <= 1e-9 * np.abs(res_n.F).max()
     assert np.all(res_c.F[t < 0.01 / CASE1.V] == 0)
+
+
+def test_an_input_speed_runs_alike_on_the_kernel_and_numpy(monkeypatch):
+    """An input speed (the FMU's motion = input) given one interval at a time, its last
+    piece extrapolated by the stages and the steps cut at its end: the kernel follows numpy
+    to 1e-9. A state saved mid-impact, restored into the running solver and continued with
+    another input gives, to the last bit, the run of a fresh solver driven with that input
+    (the pieces are replaced in place: the kernel's copy must follow them)."""
+    h = 0.05 * T1
+    times = np.arange(1, 25) * h
+
+    def drive(solver, ts, scale=1.0):
+        out = []
+        for t in ts:
+            solver.motion.extend(t - h, t, scale * V1 * _v((t - h) / T1))
+            out.append(solver.advance_to(t).F)
+        return out
+
+    def new():
+        return model.Solver(CASE1, 12, rtol=1e-8, motion=model.dynamics.motion.InputSpeed())
+    runs = {}
+    for mode in ("compiled", "numpy"):
+        if mode == "numpy":
+            _numpy_only(monkeypatch)
+        solver = new()
+        F = drive(solver, times[:11])
+        saved = solver.get_state()
+        F += drive(solver, times[11:])
+        assert solver.stepper.backend.name == mode
+        solver.set_state(saved)
+        other = drive(solver, times[11:], 0.98)
+        fresh = new()
+        drive(fresh, times[:11])
+        assert drive(fresh, times[11:], 0.98) == other, mode
+        assert other != F[11:]
+        runs[mode] = np.array(F)
+    c, n = runs["compiled"], runs["numpy"]
+    assert np.abs(c - n).max() <= 1e-9 * np.abs(n).max()

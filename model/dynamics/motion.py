@@ -188,6 +188,7 @@ class Pieces:
     grow: object = None                   # callable(t_end) adding pieces, or None
     Z_breaks: list = field(default_factory=list)
     extrapolate: bool = False             # evaluate the last piece past the end (input)
+    version: int = 0                      # counts changes, for copies (the C kernel's)
 
     def __post_init__(self):
         self.coef = np.asarray(self.coef, dtype=float).reshape(-1, 4)
@@ -241,8 +242,17 @@ class Pieces:
         c = np.asarray(c, dtype=float)
         self.coef = np.vstack([self.coef, c[None]])
         self.breaks.append(float(t_end))
+        self.version += 1
         self.Z_breaks.append(self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3
                              + c[3] * h**4 / 4)
+
+    def assign(self, breaks, coef) -> None:
+        """Replace the pieces in place (a restored state): every holder of this object (the
+        penetration stage, the C kernel's copy) sees the new ones."""
+        self.breaks = [float(b) for b in breaks]
+        self.coef = np.asarray(coef, dtype=float).reshape(-1, 4).copy()
+        self._refresh()
+        self.version += 1
 
     @property
     def end(self) -> float:
@@ -330,7 +340,7 @@ class BoundMotion:
     def set_state(self, state: dict) -> None:
         if not state:
             return
-        self.pieces = Pieces(list(state["breaks"]), np.array(state["coef"]), extrapolate=True)
+        self.pieces.assign(state["breaks"], state["coef"])
         self.last_input = state["last_input"]
         self.t_contact, self.v_contact = state["t_contact"], state["v_contact"]
 
