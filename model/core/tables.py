@@ -19,7 +19,7 @@ from .hydro import HydroTables
 from .modes import PlateModes
 from .shell import ModeIntegrals, stiffness_T
 
-__all__ = ["Tables", "get_tables", "clear_memory_cache", "N_MAX"]
+__all__ = ["Tables", "get_tables", "clear_memory_cache", "memory_cache_info", "N_MAX"]
 
 N_MAX = 200     # beyond this C_n = e^-lambda underflows in the small-argument branches
 
@@ -133,6 +133,14 @@ def clear_memory_cache() -> None:
     loads or builds them again, e.g. after pointing CONEFMU_CACHE_DIR elsewhere."""
     _tables.cache_clear()
     _hydro.cache_clear()
+
+
+def memory_cache_info() -> dict:
+    """How many tables this process has built or loaded into memory since it started (or
+    since clear_memory_cache): {"tables": per (N, nu), "hydro": per N}, from the caches'
+    own miss counters (functools.lru_cache), so a sweep can show they are made once per
+    worker process, not once per scene."""
+    return {"tables": _tables.cache_info().misses, "hydro": _hydro.cache_info().misses}
 
 
 def get_tables(n_modes: int = 20, nu: float = 0.3) -> Tables:
