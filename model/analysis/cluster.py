@@ -1,0 +1,46 @@
+"""Design sweeps on Dask (the optional extra `pip install ".[dask]"`, dask[distributed]).
+
+    from dask.distributed import Client
+    client = Client("tcp://scheduler:8786")          # or Client(LocalCluster(n_workers=4))
+    rows = design_sweep(scenes, executor=dask_executor(client, scenes))
+
+`dask_executor` registers `WarmUp`, a worker plugin that runs `warm_up` (sweep.py) on every
+worker of the cluster, those that join or restart later included, before it takes a scene:
+the tables are loaded once per worker process, not once per scene. The workers need conefmu
+installed (the same version: the table cache and the kernel are keyed by it).
+
+A worker that dies (its nanny restarts it) loses only its scene: Dask runs the scene again on
+another worker, up to `distributed.scheduler.allowed-failures` times (3 by default), then its
+future raises KilledWorker and design_sweep records the scene as failed with that cause.
+This module imports distributed; nothing else in model/ does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+from distributed.diagnostics.plugin import WorkerPlugin
+
+from .sweep import warm_keys, warm_up
+
+__all__ = ["WarmUp", "dask_executor", "PLUGIN_NAME"]
+
+PLUGIN_NAME = "conefmu-warm-up"
+
+
+class WarmUp(WorkerPlugin):
+    """Runs warm_up(keys, log) once in each worker process, off its event loop (loading
+    tables can take seconds, and a blocked loop misses the scheduler's heartbeats)."""
+
+    def __init__(self, keys, log=None):
+        self.keys, self.log = tuple(keys), log
+
+    async def setup(self, worker):
+        await asyncio.get_running_loop().run_in_executor(None, warm_up, self.keys, self.log)
+
+
+def dask_executor(client, scenes, log=None):
+    """A concurrent.futures executor on `client` whose workers have warmed up for `scenes`
+    (registering the plugin waits for the current workers to finish their warm-up)."""
+    client.register_plugin(WarmUp(warm_keys(scenes), log), name=PLUGIN_NAME)
+    return client.get_executor(pure=False)
