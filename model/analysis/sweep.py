@@ -241,6 +241,14 @@ STRAINS = ("xx_inner", "xx_outer", "tt_inner", "tt_outer")
 STRAIN_X_MIN = 0.1
 STRAIN_POINTS = 46
 W_POINTS = W_MAX_POINTS         # points over which max |w| is taken (x = 0 to R)
+# The plan's "strain" is xx_outer at the gauge x = 0.95 R. The closed-form models have no free
+# vibration after t*, where the shell springs back and the dry surface and the hoop direction
+# go into tension: at case 2, V = 1.5 m/s, metric "peak" picks the quasi-static model, whose
+# F, max |w| and xx_outer peaks are within 0.6 % of the shell's but whose xx_inner and hoop
+# tension peaks are 59 % and 94 % low. The row's reason says so.
+CLOSED_FORM_CAVEAT = ("; the tolerance does not cover its strain peaks other than xx_outer "
+                      "(no free vibration after t*: tension on the dry surface and in the "
+                      "hoop direction can be missed)")
 
 _FLOAT_INPUTS = ("h", "beta_deg", "V", "R", "E", "rho_s", "nu", "rho", "tolerance", "t_end")
 _INT_INPUTS = ("n_modes_max", "n_times")
@@ -436,6 +444,8 @@ def _fill(scene: DesignScene, row: dict) -> None:
                    method="closed-form" if closed else DEFAULT_METHOD,
                    solver_rtol=None if closed else DEFAULT_RTOL,
                    reason=f"fidelity {chosen} given")
+    if row["model"] in ("rigid", "quasistatic"):
+        row["reason"] += CLOSED_FORM_CAVEAT
     res = simulate(cone, n_modes=n_max, t_eval=t_eval, fidelity=chosen,
                    tolerance=scene.tolerance, metric=scene.metric)
     t = res.t
@@ -574,7 +584,9 @@ def _compute(run, scene, log):
 class Journal:
     """A design sweep's record: one JSON line per finished scene, appended and flushed as
     each finishes, so a sweep stopped anywhere (SIGTERM, SIGKILL, a power cut after the
-    flush) keeps every finished row. A last line cut short by a kill is dropped on reading."""
+    flush) keeps every finished row. A last line cut short by a kill is dropped on reading.
+    `lock()` takes an exclusive lock on the file (POSIX), so two sweeps cannot write one
+    journal at once."""
 
     def __init__(self, path):
         self.path = Path(path)
@@ -582,6 +594,22 @@ class Journal:
 
     def exists(self) -> bool:
         return self.path.exists() and self.path.stat().st_size > 0
+
+    def lock(self) -> None:
+        """Open the journal for appending and lock it; BlockingIOError names the file if
+        another process holds it."""
+        if self._fh is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._fh = open(self.path, "a", encoding="utf-8")
+        try:
+            import fcntl
+        except ImportError:                         # Windows: no advisory locks here
+            return
+        try:
+            fcntl.flock(self._fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            self.close()
+            raise BlockingIOError(f"{self.path} is being written by another sweep") from None
 
     def read(self) -> dict:
         """{scene_id: row} of the journal, the last row of a scene winning; cuts a partial
@@ -605,8 +633,7 @@ class Journal:
 
     def append(self, row: dict) -> None:
         if self._fh is None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(self.path, "a", encoding="utf-8")
+            self.lock()
         self._fh.write(json.dumps(row, allow_nan=False) + "\n")
         self._fh.flush()
 
@@ -654,26 +681,24 @@ def design_sweep(scenes, executor: Executor | None = None, workers: int = DEFAUL
             raise TypeError(f"scenes must be DesignScene objects, got {type(s).__name__}")
     run = design_row if run is None else run
     book = None if journal is None else Journal(journal)
-    done = {}
-    if book is not None:
-        if book.exists() and not resume:
-            raise FileExistsError(f"{book.path} holds the rows of an earlier sweep: resume it, "
-                                  "or remove the file to start again")
-        if resume:
-            done = book.read()
-            if retry_failed:
-                done = {k: r for k, r in done.items() if r.get("status") != "failed"}
-    todo = {}
-    for s in scenes:
-        key = s.scene_id
-        if key not in done and key not in todo:
-            todo[key] = s
-    own = executor is None and bool(todo)
-    if own:
-        executor = WorkerPool(workers, initializer=warm_up,
-                              initargs=(warm_keys(todo.values()), log))
-    futures = {}
+    if book is not None and book.exists() and not resume:
+        raise FileExistsError(f"{book.path} holds the rows of an earlier sweep: resume it, "
+                              "or remove the file to start again")
+    done, futures, own = {}, {}, False
     try:
+        if book is not None:
+            book.lock()
+            if resume:
+                done = book.read()
+                if retry_failed:
+                    done = {k: r for k, r in done.items() if r.get("status") != "failed"}
+        todo = {}
+        for s in scenes:
+            if s.scene_id not in done:
+                todo.setdefault(s.scene_id, s)
+        if executor is None and todo:
+            executor, own = WorkerPool(workers, initializer=warm_up,
+                                       initargs=(warm_keys(todo.values()), log)), True
         for key, s in todo.items():
             futures[executor.submit(_compute, run, s, log)] = key
         for fut in as_completed(futures):
