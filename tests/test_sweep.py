@@ -259,7 +259,8 @@ def test_row_peaks_equal_a_direct_simulate(scene, model_, covered):
 # ------------------------------------------------------------- the table and the options
 def test_parquet_table_and_maps(tmp_path):
     """--out FILE.parquet writes the same rows as the CSV, with each column's unit in its
-    metadata; --plot draws one envelope map per value of the third swept input."""
+    metadata; the CSV read back with --scenes gives the same rows; --plot draws one envelope
+    map per value of the third swept input."""
     pq = pytest.importorskip("pyarrow.parquet")
     args = ["sweep", "--V", "6,12", "--h", "5e-3,1e-2", "--beta-deg", "6,10", "--n-modes",
             "6", "--n-times", "41", "--no-progress"]
@@ -279,6 +280,10 @@ def test_parquet_table_and_maps(tmp_path):
             key = f"{name} [{units[name]}]" if units[name] else name
             text = b[key]
             assert (repr(a[name]) if isinstance(a[name], float) else str(a[name])) == text
+    # the table reads back as scenes: the same rows
+    assert main(["sweep", "--scenes", str(tmp_path / "t.csv"), "--out", str(tmp_path / "u.csv"),
+                 "--no-progress"]) == 0
+    assert _table(tmp_path / "u.csv") == csv_rows
     maps = sorted(p.name for p in (tmp_path / "maps").iterdir())
     assert maps == ["envelope_beta_deg=10.png", "envelope_beta_deg=6.png"]
     assert all((tmp_path / "maps" / m).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" for m in maps)
