@@ -123,8 +123,9 @@ def test_resume_after_sigterm_recomputes_nothing(local_run, tmp_path):
     cmd = [sys.executable, "-c", "import sys; from conefmu.cli import main; sys.exit(main())",
            "sweep", *GRID, "--out", str(out),
            "--log", str(log), "--no-progress"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    # one worker for the killed run (a wider window for the kill), two for the resumed one
+    proc = subprocess.Popen(cmd + ["--workers", "1"], cwd=ROOT, start_new_session=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and proc.poll() is None:
         if journal.exists() and journal.read_text().count("\n") >= 10:
@@ -150,8 +151,8 @@ def test_resume_after_sigterm_recomputes_nothing(local_run, tmp_path):
     started_before = Counter(e["scene_id"] for e in before if e["event"] == "start")
     assert max(started_before.values()) == 1
 
-    done = subprocess.run(cmd + ["--resume"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run(cmd + ["--resume", "--workers", "2"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert f"{N_GRID - len(finished)} computed, {len(finished)} from the journal" in done.stdout
     assert _table(out) == _table(local_run / "sweep.csv")

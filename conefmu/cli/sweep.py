@@ -319,8 +319,8 @@ class _Progress:
 @contextlib.contextmanager
 def _executor(args, scenes):
     """None (design_sweep's local pool) or a Dask executor, closed afterwards."""
-    if args.dask_local is None and args.scheduler is None:
-        yield None
+    if (args.dask_local is None and args.scheduler is None) or not scenes:
+        yield None                                # nothing to compute: no cluster either
         return
     try:
         from dask.distributed import Client, LocalCluster
