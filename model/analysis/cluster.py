@@ -6,7 +6,11 @@
 
 `dask_executor` registers `WarmUp`, a worker plugin that runs `warm_up` (sweep.py) on every
 worker of the cluster, those that join or restart later included, before it takes a scene:
-the tables are loaded once per worker process, not once per scene. The workers need conefmu
+the tables are loaded once per worker process, not once per scene. It returns a
+`DaskExecutor`: `client.submit` and `distributed.as_completed` on Dask's own futures, which
+design_sweep uses as it uses an executor's. Bridging them to concurrent.futures futures, as
+`client.get_executor()` does, cost 6.7 ms per task here (200 tasks of 20 ms on 2 workers:
+3.69 s against 2.34 s with Dask's futures and 2.13 s on the local pool). The workers need conefmu
 installed (the same version: the table cache and the kernel are keyed by it).
 
 A worker that dies (its nanny restarts it) loses only its scene: Dask runs the scene again on
@@ -19,11 +23,12 @@ from __future__ import annotations
 
 import asyncio
 
+import distributed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from .sweep import warm_keys, warm_up
 
-__all__ = ["WarmUp", "dask_executor", "PLUGIN_NAME"]
+__all__ = ["WarmUp", "DaskExecutor", "dask_executor", "PLUGIN_NAME"]
 
 PLUGIN_NAME = "conefmu-warm-up"
 
@@ -39,8 +44,27 @@ class WarmUp(WorkerPlugin):
         await asyncio.get_running_loop().run_in_executor(None, warm_up, self.keys, self.log)
 
 
-def dask_executor(client, scenes, log=None):
-    """A concurrent.futures executor on `client` whose workers have warmed up for `scenes`
-    (registering the plugin waits for the current workers to finish their warm-up)."""
+class DaskExecutor:
+    """submit(fn, *args) -> a Dask future (pure=False: every call a task of its own, so a
+    scene is computed when asked, not taken from Dask's memory) and as_completed(futures):
+    what design_sweep needs of an executor, on Dask's futures."""
+
+    def __init__(self, client):
+        self.client = client
+
+    def submit(self, fn, /, *args, **kwargs):
+        return self.client.submit(fn, *args, pure=False, **kwargs)
+
+    @staticmethod
+    def as_completed(futures):
+        return distributed.as_completed(list(futures))
+
+    def shutdown(self, wait: bool = True, **_) -> None:
+        """Nothing to do: the client and its cluster belong to the caller."""
+
+
+def dask_executor(client, scenes, log=None) -> DaskExecutor:
+    """A DaskExecutor on `client` whose workers have warmed up for `scenes` (registering the
+    plugin waits for the current workers to finish their warm-up)."""
     client.register_plugin(WarmUp(warm_keys(scenes), log), name=PLUGIN_NAME)
-    return client.get_executor(pure=False)
+    return DaskExecutor(client)

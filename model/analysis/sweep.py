@@ -660,9 +660,10 @@ def design_sweep(scenes, executor: Executor | None = None, workers: int = DEFAUL
                  on_row=None, run=None) -> list:
     """The rows of `scenes` (DesignScene), computed on `executor`, in the order of the scenes.
 
-    executor: any concurrent.futures.Executor (a Dask Client.get_executor(), after
-    model.analysis.cluster.dask_executor registered the warm-up); default a WorkerPool of
-    `workers` processes, each warmed up (warm_up) before its first scene, shut down here.
+    executor: any concurrent.futures.Executor, or an object with submit and as_completed
+    (model.analysis.cluster.dask_executor's, on a Dask client, after registering the
+    warm-up); default a WorkerPool of `workers` processes, each warmed up (warm_up) before
+    its first scene, shut down here.
     journal: a file (JSON lines) to which every finished row is appended at once; an existing
     one is an error unless `resume`, which reuses its rows (a scene of the journal is not
     computed again; with `retry_failed` those of status "failed" are). Scenes with the same
@@ -701,7 +702,8 @@ def design_sweep(scenes, executor: Executor | None = None, workers: int = DEFAUL
                                        initargs=(warm_keys(todo.values()), log)), True
         for key, s in todo.items():
             futures[executor.submit(_compute, run, s, log)] = key
-        for fut in as_completed(futures):
+        completed = getattr(executor, "as_completed", None) or as_completed
+        for fut in completed(futures):
             key = futures[fut]
             try:
                 row = fut.result()
