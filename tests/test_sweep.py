@@ -189,20 +189,38 @@ def test_breakdown_and_bad_scene_are_failed_rows_and_the_sweep_goes_on(tmp_path)
     assert ok["breakdown_a [m]"] == "" and [r["index"] for r in rows] == ["0", "1", "2", "3"]
 
 
-def test_a_dying_worker_loses_only_its_scene(tmp_path):
+@pytest.mark.parametrize("engine", ["local", "dask"])
+def test_a_dying_worker_loses_only_its_scene(engine, tmp_path):
     """A scene that kills its worker process (SIGKILL) is one failed row naming the cause;
-    the pool replaces the worker and the other scenes are computed."""
+    the worker is replaced (the pool's own, Dask's nanny) and the other scenes are computed.
+    (Dask retries such a scene on other workers allowed-failures times, 3 by default; 0 here
+    to keep the test short, with no task queued beyond a worker's thread, which would count
+    a failure too: by default Dask retries those elsewhere.)"""
     sys.path.insert(0, str(ROOT / "tests"))
     from support.sweep_runs import KILLER_V, row_or_die
     scenes = [DesignScene(V=v, n_modes_max=6, n_times=41) for v in (4.0, 8.0, KILLER_V,
                                                                      10.0, 12.0, 14.0)]
-    rows = design_sweep(scenes, workers=2, run=row_or_die, journal=tmp_path / "j.jsonl")
+    journal = tmp_path / "j.jsonl"
+    if engine == "local":
+        rows = design_sweep(scenes, workers=2, run=row_or_die, journal=journal)
+        cause = ("WorkerDied", "SIGKILL")
+    else:
+        dask = pytest.importorskip("dask")
+        from dask.distributed import Client, LocalCluster
+
+        from model.analysis.cluster import dask_executor
+        with dask.config.set({"distributed.scheduler.allowed-failures": 0,
+                              "distributed.scheduler.worker-saturation": 1.0}), \
+                LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                             dashboard_address=None) as cluster, Client(cluster) as client:
+            rows = design_sweep(scenes, executor=dask_executor(client, scenes),
+                                run=row_or_die, journal=journal)
+        cause = ("KilledWorker", "died")
     assert [r["V"] for r in rows] == [s.V for s in scenes]
     status = {r["V"]: r["status"] for r in rows}
     assert status.pop(KILLER_V) == "failed" and set(status.values()) == {"ok"}
-    dead = rows[2]["message"]
-    assert "WorkerDied" in dead and "SIGKILL" in dead
-    assert len(Journal(tmp_path / "j.jsonl").read()) == len(scenes)
+    assert all(word in rows[2]["message"] for word in cause), rows[2]["message"]
+    assert len(Journal(journal).read()) == len(scenes)
 
 
 @pytest.mark.parametrize("scene, model_, covered", [

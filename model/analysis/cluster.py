@@ -15,7 +15,9 @@ installed (the same version: the table cache and the kernel are keyed by it).
 
 A worker that dies (its nanny restarts it) loses only its scene: Dask runs the scene again on
 another worker, up to `distributed.scheduler.allowed-failures` times (3 by default), then its
-future raises KilledWorker and design_sweep records the scene as failed with that cause.
+future raises KilledWorker and design_sweep records the scene as failed with that cause. A
+scene queued on the dying worker behind it (worker-saturation 1.1 queues one per worker of
+one thread) counts a failure too and runs again elsewhere.
 This module imports distributed; nothing else in model/ does.
 """
 
