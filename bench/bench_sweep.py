@@ -12,11 +12,13 @@ Baseline, in this process with warm tables: `model.simulate(cone, fidelity="auto
 scene (the bare simulate: plan + run), then `design_row` of every scene (the same plus the
 row's peaks), wall and CPU. Then `design_sweep` with a journal (the sweep machinery: pickling,
 pipes or Dask, journal, as_completed) on a WorkerPool of 1 and of 2 warm workers and on a
-warm 2-worker LocalCluster; pool and cluster start-up (spawn, imports, warm_up) are timed
-apart, since a sweep of thousands of scenes pays them once. The machinery's overhead per scene
-is (wall of the 1-worker sweep - wall of the in-process rows) / CPU of the bare simulates,
-wall against wall so that a steady load of other jobs cancels. The machine has 2 cores and
-others run jobs on it: the load average is printed before and after.
+warm 2-worker LocalCluster, each --repeat times (the fastest counts); pool and cluster
+start-up (spawn, imports, warm_up) are timed apart, since a sweep of thousands of scenes pays
+them once. The machinery's overhead is its CPU (this process's, and the workers' outside
+design_row, from psutil and the rows' cpu_s) over the bare simulates' CPU: CPU, not wall,
+because other jobs load this 2-core machine (the load average is printed before and after);
+the wall-clock version (1-worker sweep against the in-process loop) is printed too. Every
+process runs one BLAS thread.
 
     python bench/bench_sweep.py [--scenes 200] [--repeat 1] [--quick]
 
@@ -36,6 +38,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# The workers run one BLAS thread each (model.analysis.pool.WORKER_ENV, as Dask's nanny sets
+# it), and so does the in-process baseline: on this 2-core machine under load a 601 x 20 x 401
+# matmul took 7.5 ms of CPU with two OpenBLAS threads against 1.5 ms with one.
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
 
 import numpy as np  # noqa: E402
 
@@ -64,22 +71,37 @@ def _ready(pool):
     return {f.result() for f in futs}
 
 
+def _cpu(pids) -> float:
+    """User + system CPU seconds of the processes so far."""
+    import psutil
+    return sum(sum(psutil.Process(p).cpu_times()[:2]) for p in pids)
+
+
+def _sweeps(grid, executor, pids, tmp: Path, tag: str, repeat: int) -> dict:
+    """design_sweep of the grid `repeat` times (the fastest counts): wall, this process's
+    CPU (journal, dispatch; on a LocalCluster also Dask's scheduler), the CPU of the worker
+    processes `pids` and the part of it spent outside design_row (the rows' cpu_s)."""
+    best = None
+    for k in range(repeat):
+        w0, c0, t0 = _cpu(pids), time.process_time(), time.perf_counter()
+        rows = ms.design_sweep(grid, executor=executor, journal=tmp / f"{tag}-{k}.jsonl")
+        run = {"wall": time.perf_counter() - t0, "parent_cpu": time.process_time() - c0,
+               "worker_cpu": _cpu(pids) - w0, "rows": rows}
+        run["row_cpu"] = sum(r["cpu_s"] for r in rows)
+        if best is None or run["wall"] < best["wall"]:
+            best = run
+    return best
+
+
 def run_pool(grid, workers: int, tmp: Path, repeat: int):
     t0 = time.perf_counter()
     pool = WorkerPool(workers, initializer=ms.warm_up, initargs=(ms.warm_keys(grid), None))
     _ready(pool)
     start = time.perf_counter() - t0
-    walls, parent_cpu = [], []
     try:
-        for k in range(repeat):
-            journal = tmp / f"pool{workers}-{k}.jsonl"
-            c0, t0 = time.process_time(), time.perf_counter()
-            rows = ms.design_sweep(grid, executor=pool, journal=journal)
-            walls.append(time.perf_counter() - t0)
-            parent_cpu.append(time.process_time() - c0)
+        return {"start": start, **_sweeps(grid, pool, pool.pids, tmp, f"pool{workers}", repeat)}
     finally:
         pool.shutdown()
-    return {"start": start, "wall": min(walls), "parent_cpu": min(parent_cpu), "rows": rows}
 
 
 def run_dask(grid, workers: int, tmp: Path, repeat: int):
@@ -91,27 +113,27 @@ def run_dask(grid, workers: int, tmp: Path, repeat: int):
                       dashboard_address=None) as cluster, Client(cluster) as client:
         executor = dask_executor(client, grid)
         start = time.perf_counter() - t0
-        walls, parent_cpu = [], []
-        for k in range(repeat):
-            journal = tmp / f"dask{workers}-{k}.jsonl"
-            c0, t0 = time.process_time(), time.perf_counter()
-            rows = ms.design_sweep(grid, executor=executor, journal=journal)
-            walls.append(time.perf_counter() - t0)
-            parent_cpu.append(time.process_time() - c0)
-    return {"start": start, "wall": min(walls), "parent_cpu": min(parent_cpu), "rows": rows}
+        pids = list(client.run(os.getpid).values()) + list(client.run(os.getppid).values())
+        return {"start": start, **_sweeps(grid, executor, pids, tmp, "dask", repeat)}
 
 
 def baseline(grid, repeat: int):
-    """Bare simulate and design_row of every scene in this process (tables warm)."""
+    """Bare simulate and design_row of every scene in this process (tables warm: warm_up,
+    then one untimed pass, which also builds the strain grids of the N the plan picks)."""
     ms.warm_up(ms.warm_keys(grid))
+    for s in grid:
+        ms.design_row(s)
     best = {}
     for _ in range(repeat):
         c0, t0 = time.process_time(), time.perf_counter()
         for s in grid:
             cone = s.cone()
-            model.simulate(cone, n_modes=s.n_modes_max, fidelity="auto",
-                           tolerance=s.tolerance, t_eval=default_times(cone, s.t_end,
-                                                                       s.n_times))
+            try:
+                model.simulate(cone, n_modes=s.n_modes_max, fidelity="auto",
+                               tolerance=s.tolerance, t_eval=default_times(cone, s.t_end,
+                                                                           s.n_times))
+            except model.WagnerBreakdown:
+                pass                          # thin and fast scenes: a row of the sweep too
         sim = (time.perf_counter() - t0, time.process_time() - c0)
         c0, t0 = time.process_time(), time.perf_counter()
         rows = [ms.design_row(s) for s in grid]
@@ -131,7 +153,7 @@ def _same(a, b) -> bool:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenes", type=int, default=200)
-    parser.add_argument("--repeat", type=int, default=1, help="sweeps per setting (min wall)")
+    parser.add_argument("--repeat", type=int, default=2, help="sweeps per setting (min wall)")
     parser.add_argument("--quick", action="store_true", help="N <= 12, 121 output times")
     parser.add_argument("--no-dask", action="store_true")
     args = parser.parse_args(argv)
@@ -153,20 +175,28 @@ def main(argv=None) -> int:
     for key, r in runs.items():
         label = f"{key} local worker(s)" if key != "dask" else "Dask LocalCluster, 2 workers"
         print(f"{label}: start-up {r['start']:.2f} s; sweep {r['wall']:.3f} s wall = "
-              f"{n / r['wall']:.1f} scenes/s; parent CPU {r['parent_cpu']:.3f} s; rows equal "
-              f"to in-process: {_same(r['rows'], base['rows'])}")
+              f"{n / r['wall']:.1f} scenes/s; CPU: this process {r['parent_cpu']:.3f} s, "
+              f"workers {r['worker_cpu']:.3f} s of which design_row {r['row_cpu']:.3f} s; "
+              f"rows equal to in-process: {_same(r['rows'], base['rows'])}")
     load1 = os.getloadavg()
     rate = {k: n / r["wall"] for k, r in runs.items()}
+
+    def machinery(r):
+        """CPU of the sweep machinery per scene over the bare simulate's."""
+        return (r["parent_cpu"] + r["worker_cpu"] - r["row_cpu"]) / base["sim_cpu"]
+
     summary = {
         "scenes": n, "quick": args.quick,
         "rate_1": rate["1"], "rate_2": rate["2"], "rate_dask": rate.get("dask"),
         "speedup_2_vs_1": rate["2"] / rate["1"],
         "dask_vs_local": rate["dask"] / rate["2"] if "dask" in rate else None,
-        "machinery_overhead": (runs["1"]["wall"] - base["row_wall"]) / base["sim_cpu"],
+        "machinery_overhead": machinery(runs["1"]),
+        "machinery_overhead_2": machinery(runs["2"]),
+        "machinery_overhead_dask": machinery(runs["dask"]) if "dask" in runs else None,
+        "machinery_overhead_wall": (runs["1"]["wall"] - base["row_wall"]) / base["sim_wall"],
         "row_vs_simulate": base["row_cpu"] / base["sim_cpu"] - 1.0,
-        "sweep1_vs_simulate_wall": runs["1"]["wall"] / base["sim_wall"] - 1.0,
-        "parent_cpu_per_scene_ms": 1e3 * runs["1"]["parent_cpu"] / n,
         "simulate_cpu_per_scene_ms": 1e3 * base["sim_cpu"] / n,
+        "row_cpu_per_scene_ms": 1e3 * base["row_cpu"] / n,
         "start_1": runs["1"]["start"], "start_2": runs["2"]["start"],
         "start_dask": runs["dask"]["start"] if "dask" in runs else None,
         "load_before": load0[0], "load_after": load1[0], "cores": os.cpu_count(),
@@ -177,10 +207,14 @@ def main(argv=None) -> int:
     print(f"ratios: 2 workers / 1 = {summary['speedup_2_vs_1']:.2f} (goal >= 1.8); "
           + (f"Dask / local = {summary['dask_vs_local']:.2f} (goal >= 0.9); "
              if summary["dask_vs_local"] is not None else "")
-          + f"machinery overhead {100 * summary['machinery_overhead']:.1f} % of the bare "
-          f"simulate CPU (goal <= 5 %); the row's peaks add "
-          f"{100 * summary['row_vs_simulate']:.1f} % to simulate; load average "
-          f"{load0[0]:.2f} -> {load1[0]:.2f}")
+          + f"machinery CPU {100 * summary['machinery_overhead']:.1f} % of the bare simulate "
+          f"CPU with 1 worker (goal <= 5 %; 2 workers "
+          f"{100 * summary['machinery_overhead_2']:.1f} %"
+          + (f", Dask {100 * summary['machinery_overhead_dask']:.1f} % with its scheduler"
+             if summary["machinery_overhead_dask"] is not None else "")
+          + f"; wall against the in-process loop {100 * summary['machinery_overhead_wall']:.1f}"
+          f" %); the row's peaks add {100 * summary['row_vs_simulate']:.1f} % to simulate; "
+          f"load average {load0[0]:.2f} -> {load1[0]:.2f}")
     print("SUMMARY " + json.dumps(summary))
     return 0
 

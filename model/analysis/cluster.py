@@ -7,10 +7,12 @@
 `dask_executor` registers `WarmUp`, a worker plugin that runs `warm_up` (sweep.py) on every
 worker of the cluster, those that join or restart later included, before it takes a scene:
 the tables are loaded once per worker process, not once per scene. It returns a
-`DaskExecutor`: `client.submit` and `distributed.as_completed` on Dask's own futures, which
+`DaskExecutor`: `client.map` and `distributed.as_completed` on Dask's own futures, which
 design_sweep uses as it uses an executor's. Bridging them to concurrent.futures futures, as
 `client.get_executor()` does, cost 6.7 ms per task here (200 tasks of 20 ms on 2 workers:
-3.69 s against 2.34 s with Dask's futures and 2.13 s on the local pool). The workers need conefmu
+3.69 s against 2.34 s with Dask's futures and 2.13 s on the local pool); one client.map and
+results gathered in batches take another 1-2 ms per task off (400 tasks of 10 ms: 5.0-6.5 s
+one submit each, 2.8-4.0 s mapped, under load). The workers need conefmu
 installed (the same version: the table cache and the kernel are keyed by it).
 
 A worker that dies (its nanny restarts it) loses only its scene: Dask runs the scene again on
@@ -24,6 +26,8 @@ This module imports distributed; nothing else in model/ does.
 from __future__ import annotations
 
 import asyncio
+import functools
+from concurrent.futures import CancelledError
 
 import distributed
 from distributed.diagnostics.plugin import WorkerPlugin
@@ -47,9 +51,10 @@ class WarmUp(WorkerPlugin):
 
 
 class DaskExecutor:
-    """submit(fn, *args) -> a Dask future (pure=False: every call a task of its own, so a
-    scene is computed when asked, not taken from Dask's memory) and as_completed(futures):
-    what design_sweep needs of an executor, on Dask's futures."""
+    """What design_sweep needs of an executor, on Dask's own futures: submit_all(fn, argsets)
+    (client.map, pure=False: every scene a task of its own, computed when asked, not taken
+    from Dask's memory) and outcomes(futures), which yields (future, get) as they finish,
+    their results gathered in batches (distributed.as_completed with_results)."""
 
     def __init__(self, client):
         self.client = client
@@ -57,12 +62,33 @@ class DaskExecutor:
     def submit(self, fn, /, *args, **kwargs):
         return self.client.submit(fn, *args, pure=False, **kwargs)
 
+    def submit_all(self, fn, argsets) -> list:
+        argsets = list(argsets)
+        if not argsets:
+            return []
+        return self.client.map(fn, *zip(*argsets, strict=True), pure=False)
+
     @staticmethod
-    def as_completed(futures):
-        return distributed.as_completed(list(futures))
+    def outcomes(futures):
+        for fut, res in distributed.as_completed(list(futures), with_results=True,
+                                                 raise_errors=False):
+            if fut.status == "error":
+                yield fut, functools.partial(_raise, res[1])
+            elif fut.status == "cancelled":
+                yield fut, functools.partial(_raise, CancelledError(fut.key))
+            else:
+                yield fut, functools.partial(_identity, res)
 
     def shutdown(self, wait: bool = True, **_) -> None:
         """Nothing to do: the client and its cluster belong to the caller."""
+
+
+def _raise(exc):
+    raise exc
+
+
+def _identity(value):
+    return value
 
 
 def dask_executor(client, scenes, log=None) -> DaskExecutor:

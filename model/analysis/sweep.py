@@ -660,10 +660,10 @@ def design_sweep(scenes, executor: Executor | None = None, workers: int = DEFAUL
                  on_row=None, run=None) -> list:
     """The rows of `scenes` (DesignScene), computed on `executor`, in the order of the scenes.
 
-    executor: any concurrent.futures.Executor, or an object with submit and as_completed
-    (model.analysis.cluster.dask_executor's, on a Dask client, after registering the
-    warm-up); default a WorkerPool of `workers` processes, each warmed up (warm_up) before
-    its first scene, shut down here.
+    executor: any concurrent.futures.Executor, or an object with submit_all(fn, argsets) and
+    outcomes(futures) -> (future, get) as they finish (model.analysis.cluster.dask_executor's,
+    on a Dask client, after registering the warm-up); default a WorkerPool of `workers`
+    processes, each warmed up (warm_up) before its first scene, shut down here.
     journal: a file (JSON lines) to which every finished row is appended at once; an existing
     one is an error unless `resume`, which reuses its rows (a scene of the journal is not
     computed again; with `retry_failed` those of status "failed" are). Scenes with the same
@@ -700,13 +700,19 @@ def design_sweep(scenes, executor: Executor | None = None, workers: int = DEFAUL
         if executor is None and todo:
             executor, own = WorkerPool(workers, initializer=warm_up,
                                        initargs=(warm_keys(todo.values()), log)), True
-        for key, s in todo.items():
-            futures[executor.submit(_compute, run, s, log)] = key
-        completed = getattr(executor, "as_completed", None) or as_completed
-        for fut in completed(futures):
+        submit_all = getattr(executor, "submit_all", None)
+        if submit_all is not None:
+            submitted = submit_all(_compute, [(run, s, log) for s in todo.values()])
+        else:
+            submitted = [executor.submit(_compute, run, s, log) for s in todo.values()]
+        futures = dict(zip(submitted, todo, strict=True))
+        outcomes = getattr(executor, "outcomes", None)
+        pairs = outcomes(futures) if outcomes is not None else \
+            ((f, f.result) for f in as_completed(futures))
+        for fut, get in pairs:
             key = futures[fut]
             try:
-                row = fut.result()
+                row = get()
             except CancelledError:
                 continue
             except PoolBroken:
