@@ -387,7 +387,7 @@ def _columns():
         ("eps_max_at", "str", "", "which of them (xx_inner, xx_outer, tt_inner, tt_outer)"),
         ("breakdown_a", "float", "m", "wetted radius where the Wagner condition failed"),
         ("breakdown_t", "float", "s", "time when the Wagner condition failed"),
-        ("cpu_s", "float", "s", "CPU time of the scene in its worker"),
+        ("cpu_s", "float", "s", "CPU time of the scene in its worker's thread"),
         ("worker", "str", "", "host:pid of the worker process"),
     ]
     return tuple(c)
@@ -471,8 +471,11 @@ def design_row(scene: DesignScene) -> dict:
     the plan (fidelity auto) or the given model, then `simulate` at n_times output times up to
     t_end (3 T_sc by default). A Wagner breakdown gives status "breakdown" with where and
     when; any other error (a bad input such as beta_deg = 0, a failed integration) status
-    "failed" with its cause; warnings go to `message`. Never raises for a scene."""
-    t0 = time.process_time()
+    "failed" with its cause; warnings go to `message`. Never raises for a scene. cpu_s is
+    the CPU time of the thread that ran it (time.thread_time: on a Dask worker, whose event
+    loop and profiler threads run beside it, the process's CPU time is 1.8x as much; the
+    workers' BLAS runs one thread, in this one)."""
+    t0 = time.thread_time()
     row = _blank_row(scene)
     row["status"] = "ok"
     with warnings.catch_warnings(record=True) as caught:
@@ -496,7 +499,7 @@ def design_row(scene: DesignScene) -> dict:
             row[k] = None                        # NaN/inf: not a number the table can hold
         elif isinstance(v, np.generic):
             row[k] = v.item()
-    row["cpu_s"] = time.process_time() - t0
+    row["cpu_s"] = time.thread_time() - t0
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
 
