@@ -105,12 +105,11 @@ def run_pool(grid, workers: int, tmp: Path, repeat: int):
 
 
 def run_dask(grid, workers: int, tmp: Path, repeat: int):
-    from dask.distributed import Client, LocalCluster
+    from dask.distributed import Client
 
-    from model.analysis.cluster import dask_executor
+    from model.analysis.cluster import dask_executor, local_cluster
     t0 = time.perf_counter()
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster, Client(cluster) as client:
+    with local_cluster(workers) as cluster, Client(cluster) as client:
         executor = dask_executor(client, grid)
         start = time.perf_counter() - t0
         pids = list(client.run(os.getpid).values()) + list(client.run(os.getppid).values())

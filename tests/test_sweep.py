@@ -206,13 +206,12 @@ def test_a_dying_worker_loses_only_its_scene(engine, tmp_path):
         cause = ("WorkerDied", "SIGKILL")
     else:
         dask = pytest.importorskip("dask")
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
 
-        from model.analysis.cluster import dask_executor
+        from model.analysis.cluster import dask_executor, local_cluster
         with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                               "distributed.scheduler.worker-saturation": 1.0}), \
-                LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                             dashboard_address=None) as cluster, Client(cluster) as client:
+                local_cluster(2) as cluster, Client(cluster) as client:
             rows = design_sweep(scenes, executor=dask_executor(client, scenes),
                                 run=row_or_die, journal=journal)
         cause = ("KilledWorker", "died")

@@ -323,17 +323,15 @@ def _executor(args, scenes):
         yield None                                # nothing to compute: no cluster either
         return
     try:
-        from dask.distributed import Client, LocalCluster
+        from dask.distributed import Client
 
-        from model.analysis.cluster import dask_executor
+        from model.analysis.cluster import dask_executor, local_cluster
     except ImportError:
         raise CliError("--dask-local and --scheduler need dask.distributed: "
                        "pip install 'conefmu[dask]'") from None
     with contextlib.ExitStack() as stack:
         if args.dask_local is not None:
-            cluster = stack.enter_context(LocalCluster(
-                n_workers=args.dask_local, threads_per_worker=1, processes=True,
-                dashboard_address=None))
+            cluster = stack.enter_context(local_cluster(args.dask_local))
             client = stack.enter_context(Client(cluster))
         else:
             try:

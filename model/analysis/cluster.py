@@ -20,6 +20,13 @@ another worker, up to `distributed.scheduler.allowed-failures` times (3 by defau
 future raises KilledWorker and design_sweep records the scene as failed with that cause. A
 scene queued on the dying worker behind it (worker-saturation 1.1 queues one per worker of
 one thread) counts a failure too and runs again elsewhere.
+Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (to hand freed memory back
+to the system), which also turns off glibc's adaptive mmap threshold: every array of a scene
+above 128 kB is then mapped and unmapped again, and the same 100 scenes took 4.5 s of CPU
+instead of 3.3 s on the local pool with that one variable set (two runs each). `local_cluster`
+starts its workers without it (LOCAL_CLUSTER_CONFIG); a cluster of your own takes the same
+setting: distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_ = None.
+
 This module imports distributed; nothing else in model/ does.
 """
 
@@ -34,9 +41,11 @@ from distributed.diagnostics.plugin import WorkerPlugin
 
 from .sweep import warm_keys, warm_up
 
-__all__ = ["WarmUp", "DaskExecutor", "dask_executor", "PLUGIN_NAME"]
+__all__ = ["WarmUp", "DaskExecutor", "dask_executor", "local_cluster", "PLUGIN_NAME",
+           "LOCAL_CLUSTER_CONFIG"]
 
 PLUGIN_NAME = "conefmu-warm-up"
+LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 class WarmUp(WorkerPlugin):
@@ -89,6 +98,16 @@ def _raise(exc):
 
 def _identity(value):
     return value
+
+
+def local_cluster(n_workers: int, **kwargs):
+    """A dask.distributed.LocalCluster of `n_workers` processes of one thread each, their
+    nannies configured by LOCAL_CLUSTER_CONFIG (see the module docstring)."""
+    import dask
+    with dask.config.set(LOCAL_CLUSTER_CONFIG):
+        return distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1,
+                                        processes=True, **{"dashboard_address": None,
+                                                           **kwargs})
 
 
 def dask_executor(client, scenes, log=None) -> DaskExecutor:
