@@ -91,7 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="relative error allowed with --fidelity auto (default 0.05)")
     fid.add_argument("--metric", choices=METRICS, default="history",
                      help="the plan's error measure: history (default, the whole histories) "
-                          "or peak (the design values only; cheaper)")
+                          "or peak (cheaper: the peaks of F, max |w| and xx_outer only)")
     fid.add_argument("--n-modes", type=positive_int, default=20, metavar="N",
                      help="the most modes the plan may use, or N of a fixed model (default 20)")
     fid.add_argument("--t-end", type=float, default=None, metavar="T",
@@ -106,7 +106,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     help="a dask.distributed LocalCluster of N worker processes "
                          "(pip install 'conefmu[dask]')")
     ex.add_argument("--scheduler", metavar="ADDRESS",
-                    help="the Dask scheduler of a running cluster, e.g. tcp://10.0.0.5:8786")
+                    help="the Dask scheduler of a running cluster, e.g. tcp://HOST:8786")
     out = parser.add_argument_group("output")
     out.add_argument("--out", default="out/sweep.csv", metavar="FILE",
                      help="the table: CSV, or Parquet if FILE ends in .parquet (needs "
