@@ -11,7 +11,7 @@ command line.
 from ._version import __version__
 from .analysis.fidelity import Plan, plan, simulate
 from .analysis.reference import dynamic_amplification, quasi_static, rigid_cone
-from .analysis.sweep import DesignScene, Scene, design_sweep, sweep
+from .analysis.sweep import Scene, sweep
 from .core.cone import Cone
 from .core.tables import N_MAX, Tables, get_tables
 from .core.wetdry import ModalBasis, frequencies, modal_basis, regime, time_ratio
@@ -24,4 +24,4 @@ __all__ = ["__version__", "Cone", "Tables", "get_tables", "N_MAX", "ModalBasis",
            "frequencies", "modal_basis", "regime", "time_ratio", "WagnerBreakdown", "Solver",
            "SolverError", "METHODS", "DEFAULT_METHOD", "Result", "simulate",
            "dynamic_amplification", "quasi_static", "rigid_cone", "Plan", "plan", "Scene",
-           "sweep", "DesignScene", "design_sweep"]
+           "sweep"]
