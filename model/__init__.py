@@ -3,7 +3,9 @@
 Layers, each importing only from those before it (tests/test_architecture.py checks it):
 core (inputs, tables) -> dynamics (the equations of the two stages and the loads) ->
 integrate (the steppers) -> solver -> results -> analysis (fidelity plan, references,
-sweeps). No FMI and no file output in here; see conefmu/ for the FMU and the command line.
+sweeps). No FMI in here, and no file output but the table cache (core/cache.py) and a design
+sweep's journal and workers' log (analysis/sweep.py); see conefmu/ for the FMU and the
+command line.
 """
 
 from ._version import __version__
