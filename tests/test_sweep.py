@@ -9,6 +9,7 @@ cheap (N <= 8, 61 output times) except in the comparison with simulate.
 
 from __future__ import annotations
 
+import dataclasses
 import csv
 import json
 import math
@@ -356,3 +357,32 @@ def test_an_earlier_journal_needs_resume(tmp_path, capsys):
     assert main(args + ["--resume"]) == 0
     assert "0 computed, 1 from the journal" in capsys.readouterr().out
     assert math.isfinite(float(_table(out)[0]["F_max [N]"]))
+
+
+def test_a_drop_mass_runs_the_free_drop_and_keeps_the_old_scene_ids():
+    """drop_mass (issue 13's FreeDrop): the row's peaks, final speed and peak deceleration are
+    those of the free drop run directly, and the body's momentum says the water took what it
+    lost (M (V - V_end) + M g t_end = impulse of F, to the shell's elastic momentum, 2 % of
+    M V here); scenes without a drop mass keep the ids they had before the input existed
+    (d309bc17e1cfc092 is DesignScene()'s id of issue 14's first sweeps)."""
+    assert DesignScene().scene_id == "d309bc17e1cfc092"
+    assert DesignScene(drop_mass=5.0).scene_id != DesignScene().scene_id
+    M = 5.0
+    scene = DesignScene(h=1.5e-3, beta_deg=6.0, V=8.28, R=0.128, E=1.2e11, rho_s=2700.0,
+                        drop_mass=M)
+    row = design_row(scene)
+    assert row["status"] == "ok", row["message"]
+    assert "planned at the constant speed" in row["reason"]
+    cone = scene.cone()
+    t = np.linspace(0.0, 3 * cone.T_sc, scene.n_times)
+    direct = model.simulate(cone, t_eval=t, fidelity="auto", tolerance=scene.tolerance,
+                            motion=model.FreeDrop(M))
+    assert row["F_max"] == pytest.approx(direct.F.max(), rel=1e-12)
+    assert row["V_end"] == pytest.approx(direct.V[-1], rel=1e-12)
+    assert row["acc_min"] == pytest.approx(direct.acc.min(), rel=1e-12)
+    impulse = np.trapezoid(direct.F, t)
+    assert abs(M * (cone.V - row["V_end"]) + M * 9.81 * t[-1] - impulse) < 0.03 * M * cone.V
+    assert row["V_end"] < 0.8 * cone.V and row["acc_min"] < -100 * 9.81
+    plain = design_row(dataclasses.replace(scene, drop_mass=None))
+    assert plain["V_end"] == cone.V and plain["acc_min"] == 0.0
+    assert plain["F_max"] > row["F_max"]              # the decelerated body is hit less hard

@@ -55,6 +55,8 @@ _AXES = (
     ("--rho-s", "rho_s", "kg/m^3", "density of the shell"),
     ("--nu", "nu", "1", "Poisson ratio, 0 < nu < 0.5"),
     ("--rho", "rho", "kg/m^3", "density of the liquid"),
+    ("--drop-mass", "drop_mass", "kg", "free drop of a body of this mass (frame and shell, "
+     "g = 9.81 m/s2) reaching the water at --V"),
 )
 _FLAGS = {field: flag for flag, field, _, _ in _AXES} | {"material": "--material"}
 TABLE_EVERY = 10.0            # seconds between rewrites of the table while the sweep runs
@@ -69,6 +71,10 @@ class _Axis(argparse.Action):
         namespace.axis_order = [n for n in order if n != self.dest] + [self.dest]
 
 
+def _default_text(value) -> str:
+    return "none: the constant speed --V" if value is None else f"{value:g}"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     base = ms.DesignScene()
     scenes = parser.add_argument_group(
@@ -76,7 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "range start:stop:count[:log]")
     for flag, field, unit, text in _AXES:
         scenes.add_argument(flag, dest=field, action=_Axis, default=None, metavar="VALUES",
-                            help=f"{text} [{unit}] (default {getattr(base, field):g})")
+                            help=f"{text} [{unit}] (default "
+                                 f"{_default_text(getattr(base, field))})")
     scenes.add_argument("--material", action=_Axis, default=None, metavar="NAMES",
                         help=f"material(s) by name, setting E, rho_s and nu: "
                              f"{', '.join(ms.MATERIALS)}")

@@ -62,6 +62,7 @@ import numpy as np
 from ..core.cone import Cone
 from ..core.tables import get_tables, memory_cache_info
 from ..core.wetdry import regime, time_ratio
+from ..dynamics.motion import FreeDrop
 from ..dynamics.wagner import WagnerBreakdown
 from ..integrate import DEFAULT_METHOD, DEFAULT_RTOL
 from ..results import default_times
@@ -250,7 +251,11 @@ CLOSED_FORM_CAVEAT = ("; the tolerance does not cover its strain peaks other tha
                       "(no free vibration after t*: tension on the dry surface and in the "
                       "hoop direction can be missed)")
 
-_FLOAT_INPUTS = ("h", "beta_deg", "V", "R", "E", "rho_s", "nu", "rho", "tolerance", "t_end")
+DROP_CAVEAT = ("; planned at the constant speed V and run as the free drop (the plan's "
+               "error model does not know the body's deceleration)")
+
+_FLOAT_INPUTS = ("h", "beta_deg", "V", "R", "E", "rho_s", "nu", "rho", "drop_mass", "tolerance",
+                 "t_end")
 _INT_INPUTS = ("n_modes_max", "n_times")
 
 
@@ -262,8 +267,8 @@ class DesignScene:
     stored as float (n_modes_max, n_times as int) so that 12 and 12.0 are the same scene.
 
     `scene_id` hashes the inputs that are not None: an optional input added later with
-    default None (a drop mass, once the body's motion is modelled, as `drop_mass` [kg] after
-    `rho`) leaves the ids, and so the journals, of existing sweeps unchanged."""
+    default None (as `drop_mass`) leaves the ids, and so the journals, of existing sweeps
+    unchanged."""
     h: float = 0.01
     """shell thickness [m]"""
     beta_deg: float = 10.0
@@ -280,6 +285,9 @@ class DesignScene:
     """Poisson ratio [1]"""
     rho: float = 1000.0
     """liquid density [kg/m^3]"""
+    drop_mass: float | None = None
+    """mass of a dropped body, frame and shell [kg] (model.FreeDrop, g = 9.81 m/s2, speed V
+    at contact); None: the paper's constant speed V"""
     material: str = ""
     """name of the material (MATERIALS), "" when given by E, rho_s, nu"""
     fidelity: str = "auto"
@@ -336,6 +344,8 @@ _INPUT_COLUMNS = (
     ("rho_s", "float", "kg/m^3", "density of the shell"),
     ("nu", "float", "1", "Poisson ratio"),
     ("rho", "float", "kg/m^3", "density of the liquid"),
+    ("drop_mass", "float", "kg", "mass of a free-dropped body (g = 9.81, speed V at contact); "
+     "empty: constant speed V"),
     ("material", "str", "", "material name (MATERIALS), empty if given by E, rho_s, nu"),
     ("fidelity", "str", "", "auto (the plan chooses) or the model asked for"),
     ("tolerance", "float", "1", "relative error allowed with fidelity auto"),
@@ -373,6 +383,9 @@ def _columns():
         ("w_max", "float", "m", "largest |w| over the shell and the output times"),
         ("x_w_max", "float", "m", "where w_max occurs (distance from the vertex)"),
         ("t_w_max", "float", "s", "when w_max occurs"),
+        ("V_end", "float", "m/s", "body speed at t_end (drop_mass given; else V)"),
+        ("acc_min", "float", "m/s2", "largest deceleration of the body, most negative dV/dt "
+         "(drop_mass given; else 0)"),
     ]
     for name in STRAINS:
         surface, direction = name.split("_")[1], name.split("_")[0]
@@ -446,9 +459,15 @@ def _fill(scene: DesignScene, row: dict) -> None:
                    reason=f"fidelity {chosen} given")
     if row["model"] in ("rigid", "quasistatic"):
         row["reason"] += CLOSED_FORM_CAVEAT
+    motion = {}
+    if scene.drop_mass is not None:
+        motion = {"motion": FreeDrop(scene.drop_mass)}
+        if scene.fidelity == "auto":          # the plan knows the constant speed only
+            row["reason"] += DROP_CAVEAT
     res = simulate(cone, n_modes=n_max, t_eval=t_eval, fidelity=chosen,
-                   tolerance=scene.tolerance, metric=scene.metric)
+                   tolerance=scene.tolerance, metric=scene.metric, **motion)
     t = res.t
+    row.update(V_end=float(res.V[-1]), acc_min=float(res.acc.min()))
     i = int(np.argmax(res.F))
     row.update(t_star=res.t_star, F_max=float(res.F[i]), t_F_max=float(t[i]),
                method=res.solver.method)
