@@ -115,8 +115,16 @@ class Result:
         """a/R, B, p_n (3.34) and Q(a) of every time, in the paper's scales."""
         d = self.snapshots.dimless
         a = d["a"]
-        p_n = loads.pressure_modes(d["bddot"], d["K_alpha_b"], self.snapshots.gamma)
-        return a, d["B"], p_n, self.tables.hydro.Q(np.minimum(a, 1.0))
+        Q = self.tables.hydro.Q(np.minimum(a, 1.0))
+        if self.solver.model == "rigid":         # no shell equation: the rigid pressure's
+            p_n = (a * d["B"])[:, None] * Q - d["vdot"][:, None] * d["f"]    # moments (M10)
+            return a, d["B"], p_n, Q
+        frame = None
+        if d.get("moving") is not None:          # the frame's d'Alembert load (M7), wetted
+            gs = self.solver.motion.gs
+            frame = ((d["vdot"] - gs) * (d["stage"] > 0))[:, None] * self.solver.system.P
+        p_n = loads.pressure_modes(d["bddot"], d["K_alpha_b"], self.snapshots.gamma, frame)
+        return a, d["B"], p_n, Q
 
     def pressure(self, r, method: str = "improved") -> np.ndarray:
         """Hydrodynamic pressure p(r, t) [Pa] at radii r [m], shape (T, X).

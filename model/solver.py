@@ -440,7 +440,8 @@ class Solver:
             b = loads.quasi_static_b(self.tables, self.alpha, self.gamma, self.delta, a,
                                      r["B"] if self.moving else None,
                                      r["vdot"] if self.moving else None,
-                                     self.system.P if self.moving else None)
+                                     self.system.P if self.moving else None,
+                                     self.motion.gs)
             b = b * (impact[:, None] if not self.moving else 1.0)
         else:
             b = zero

@@ -61,8 +61,8 @@ class Host:
         self.slave.fmu.freeInstance()
 
 
-def _library(t, motion, N=12):
-    return model.simulate(CASE2, N, t_eval=t, motion=motion)
+def _library(t, motion, N=12, z0=0.0):
+    return model.simulate(CASE2, N, t_eval=t, motion=motion, z0=z0)
 
 
 def test_free_drop_equals_the_library(fmu):
@@ -103,12 +103,16 @@ def test_input_speed_is_continued_linearly_over_each_step(fmu):
     np.testing.assert_allclose(got["z"], depth, rtol=1e-8)
 
 
-def _input_error(fmu, dt, T=0.02):
+def _input_error(fmu, dt, T=0.02, z0=2e-3):
     """Largest errors of the input-driven FMU against the free drop that drove it, relative
-    to each signal's largest value: over the run, and away from t* (|t - t*| > 0.5 ms)."""
+    to each signal's largest value: over the run, and away from t* (|t - t*| > 0.5 ms).
+    Both start z0 above the water: the FMU then sees the body's acceleration before contact
+    (the shell is in equilibrium with it then, as in the free drop: model BoundMotion.gs);
+    from z0 = 0 the first step's input is held and the shell would start unloaded under a
+    frame taken at rest, 3e-3 of b1 from the drop whatever the step."""
     t = np.arange(int(round(T / dt)) + 1) * dt
-    ref = _library(t, model.FreeDrop(MASS, g=9.81))
-    host = Host(fmu, {"N": 12, "motion": "input", "V_in": ref.V[0]})
+    ref = _library(t, model.FreeDrop(MASS, g=9.81), z0=z0)
+    host = Host(fmu, {"N": 12, "motion": "input", "V_in": ref.V[0], "z0": z0})
     got = host.run(t, V_in=ref.V)
     host.free()
     far = np.abs(t[1:] - ref.t_star) > 5e-4
@@ -122,15 +126,16 @@ def _input_error(fmu, dt, T=0.02):
 
 def test_input_driven_by_a_free_drop_converges_with_the_step(fmu):
     """The FMU with motion = input, fed V_in = the library's free-drop speed at each step's
-    start, against that free drop at dt = 1e-4, 5e-5, 2.5e-5 s (case 2, 1500 kg, 20 ms: both
-    stages). The linear continuation of V_in is second order in the speed; the body's
-    acceleration (and through the added mass the force) is the continuation's slope, first
-    order; at t* the force drops, the speed's slope jumps and the continuation sees it one step
-    late. Measured (largest errors, relative): z 1.7e-5, 4.3e-6, 1.1e-6 (4.0x per halving);
-    V 1.8e-3, 6.6e-4, 3.6e-4 (2.8x, 1.9x: first order at t*; 3.6x, 3.7x away from it); away
-    from t*, F 4.2e-3, 1.4e-3, 4.5e-4 (3.0x, 3.2x) and acc 0.11, 0.065, 0.034 (1.7x, 1.9x);
-    at t* acc is off by the jump for one step, whatever the step. Asserted below those, with
-    a margin."""
+    start, against that free drop at dt = 1e-4, 5e-5, 2.5e-5 s (case 2, 1500 kg, from 2 mm
+    above the water, 20 ms: both stages). The linear continuation of V_in is second order in
+    the speed; the body's acceleration (and through the added mass the force) is the
+    continuation's slope, first order; at t* the force drops, the speed's slope jumps and the
+    continuation sees it one step late. Measured (largest errors, relative): z 1.7e-5,
+    4.4e-6, 1.1e-6 (4.0x per halving); b1 1.6e-3, 3.9e-4, 9.8e-5 (4.1x, 4.0x); V 2.0e-3,
+    7.2e-4, 3.5e-4 (2.8x, 2.1x: first order at t*; 3.6x, 3.9x away from it); away from t*,
+    F 5.0e-3, 1.4e-3, 4.4e-4 (3.5x, 3.2x) and acc 0.105, 0.062, 0.034 (1.7x, 1.8x); at t*
+    acc is off by the jump for one step, whatever the step. Asserted below those, with a
+    margin."""
     errs = [_input_error(fmu, dt) for dt in (1e-4, 5e-5, 2.5e-5)]
     for name, low in (("z", 3.5), ("b[1]", 3.5), ("V_body", 1.7), ("V_body far", 3.0),
                       ("F far", 2.5), ("acc far", 1.6)):

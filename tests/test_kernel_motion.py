@@ -28,6 +28,7 @@ from model.integrate import kernel
 pytestmark = pytest.mark.skipif(not kernel.available(), reason="no C compiler on this machine")
 
 CASE1, CASE2 = model.Cone.case1(), model.Cone.case2(12.0)
+BACKENDS_AGREE = 10.0       # whole runs of the two backends: within 10 rtol (see below)
 T1, V1 = CASE1.T_sc, CASE1.V
 SAMPLES = np.linspace(-0.5, 3.5, 200)
 
@@ -177,9 +178,14 @@ def _run(name, rtol, t_frac=2.5):
 @pytest.mark.parametrize("rtol", [1e-7, 1e-8])
 @pytest.mark.parametrize("name", list(MOTIONS))
 def test_compiled_and_numpy_motion_runs_take_the_same_steps(monkeypatch, name, rtol):
-    """Measured: the same nsteps and nfev, F, b, V and z within 4e-10 of their largest
-    values (rtol 1e-6 and 1e-9 as well, except one Newton decision at 1e-9 for case 1's
-    drop: same steps, 14 more evaluations)."""
+    """The same nsteps and nfev, F, b, V and z within 10 rtol of their largest values
+    (BACKENDS_AGREE). Measured with the shell at rest at contact under a frame that does not
+    accelerate (gs = 0): 4e-10. Where the frame accelerates at contact (gs != 0: the free
+    drops, the prescribed speeds here) the first step's error estimate is a cancellation at
+    rounding level (f0 + Z^T e / h, f0 holding gs P / a'), the two backends' roundings
+    differ, and the step-size control carries it into steps that differ by 1e-4 of their
+    size: the runs then differ by their integration error, 2.6e-8 of the peak force at rtol
+    1e-8. The per-evaluation agreement (1e-13) is the tests above."""
     solver_c, c = _run(name, rtol)
     _numpy_only(monkeypatch)
     solver_n, n = _run(name, rtol)
@@ -187,7 +193,8 @@ def test_compiled_and_numpy_motion_runs_take_the_same_steps(monkeypatch, name, r
     assert solver_n.stepper.backend.name == "numpy"
     assert (solver_c.nsteps, solver_c.nfev) == (solver_n.nsteps, solver_n.nfev)
     for key in ("F", "b", "V", "z"):
-        assert np.abs(c[key] - n[key]).max() <= 1e-9 * np.abs(n[key]).max(), key
+        assert np.abs(c[key] - n[key]).max() <= BACKENDS_AGREE * rtol * np.abs(n[key]).max(), \
+            key
 
 
 @pytest.mark.parametrize("name", FREE_AND_PRESCRIBED)
@@ -239,7 +246,7 @@ def test_a_callable_speed_grows_its_pieces_from_the_kernel(monkeypatch):
     _numpy_only(monkeypatch)
     solver_n, n = _run("prescribed-callable", 1e-8)
     assert pieces_c == list(solver_n.motion.pieces.breaks)
-    assert np.abs(c["F"] - n["F"]).max() <= 1e-9 * np.abs(n["F"]).max()
+    assert np.abs(c["F"] - n["F"]).max() <= BACKENDS_AGREE * 1e-8 * np.abs(n["F"]).max()
 
 
 def test_pieces_added_from_outside_reach_the_kernel(monkeypatch):
@@ -264,15 +271,16 @@ def test_pieces_added_from_outside_reach_the_kernel(monkeypatch):
             pieces.append(t1, [y0, d0, (3 * (y1 - y0) / h - 2 * d0 - d1) / h,
                                (d0 + d1 - 2 * (y1 - y0) / h) / h**2])
         later = solver.advance_to(1.2 * T1)
-        with pytest.raises(MotionError, match="known up to"):
+        with pytest.raises(MotionError, match="past the prescribed speed.s last sample"):
             model.Solver(CASE1, 20, rtol=1e-8,
                          motion=PrescribedSpeed(tau * T1, V1 * _v(tau))).advance_to(T1)
         runs[mode] = (solver.nsteps, first.F, later.F, later.V, later.b)
     c, n = runs["compiled"], runs["numpy"]
     assert c[0] == n[0]
-    assert abs(c[1] - n[1]) <= 1e-9 * abs(n[1]) and abs(c[2] - n[2]) <= 1e-9 * abs(n[2])
+    tol = BACKENDS_AGREE * 1e-8
+    assert abs(c[1] - n[1]) <= tol * abs(n[1]) and abs(c[2] - n[2]) <= tol * abs(n[2])
     assert abs(c[3] - n[3]) <= 1e-12 * n[3]
-    assert np.abs(c[4] - n[4]).max() <= 1e-9 * np.abs(n[4]).max()
+    assert np.abs(c[4] - n[4]).max() <= tol * np.abs(n[4]).max()
 
 
 def test_constant_speed_from_a_height_runs_on_the_kernel(monkeypatch):
@@ -286,3 +294,41 @@ def test_constant_speed_from_a_height_runs_on_the_kernel(monkeypatch):
     assert abs(res_c.t_star - res_n.t_star) <= 1e-12 * res_n.t_star
     assert np.abs(res_c.F - res_n.F).max() <= 1e-9 * np.abs(res_n.F).max()
     assert np.all(res_c.F[t < 0.01 / CASE1.V] == 0)
+
+
+def test_an_input_speed_runs_alike_on_the_kernel_and_numpy(monkeypatch):
+    """An input speed (the FMU's motion = input) given one interval at a time, its last
+    piece extrapolated by the stages and the steps cut at its end: the kernel follows numpy
+    to 1e-9. A state saved mid-impact, restored into the running solver and continued with
+    another input gives, to the last bit, the run of a fresh solver driven with that input
+    (the pieces are replaced in place: the kernel's copy must follow them)."""
+    h = 0.05 * T1
+    times = np.arange(1, 25) * h
+
+    def drive(solver, ts, scale=1.0):
+        out = []
+        for t in ts:
+            solver.motion.extend(t - h, t, scale * V1 * _v((t - h) / T1))
+            out.append(solver.advance_to(t).F)
+        return out
+
+    def new():
+        return model.Solver(CASE1, 12, rtol=1e-8, motion=model.dynamics.motion.InputSpeed())
+    runs = {}
+    for mode in ("compiled", "numpy"):
+        if mode == "numpy":
+            _numpy_only(monkeypatch)
+        solver = new()
+        F = drive(solver, times[:11])
+        saved = solver.get_state()
+        F += drive(solver, times[11:])
+        assert solver.stepper.backend.name == mode
+        solver.set_state(saved)
+        other = drive(solver, times[11:], 0.98)
+        fresh = new()
+        drive(fresh, times[:11])
+        assert drive(fresh, times[11:], 0.98) == other, mode
+        assert other != F[11:]
+        runs[mode] = np.array(F)
+    c, n = runs["compiled"], runs["numpy"]
+    assert np.abs(c - n).max() <= 1e-9 * np.abs(n).max()

@@ -116,18 +116,21 @@ def test_a_stiff_shell_deflects_like_the_quasistatic_cone():
     added-mass pressure and the shell's d'Alembert load on the static shell) like 1/E
     (measured 3.5e-3 and 3.4e-4). The shell's inertia alone moves the quasi-static w by 12 %
     of its amplitude here, so each load term is checked by an independent code path (the
-    dynamic modal system against the static solve)."""
+    dynamic modal system against the static solve). And a frame braked at 2000 m/s2 since
+    before contact: the shell, in equilibrium with that load at contact, carries none of it
+    afterwards in either model."""
     M = 1.0
     t = np.linspace(0.05, 0.95, 10) * CASE1.T_impact
     x = np.array([0.3, 0.6]) * CASE1.R
-    dev = []
-    for factor in (1e2, 1e3):
-        stiff = CASE1.replace(E=CASE1.E * factor)
-        qs = model.simulate(stiff, 12, t_eval=t, model="quasistatic", motion=FreeDrop(M, g=0.0))
-        sh = model.simulate(stiff, 12, t_eval=t, motion=FreeDrop(M, g=0.0), rtol=1e-10)
-        wq = qs.w(x)
-        dev.append(np.abs(sh.w(x) - wq).max() / np.abs(wq).max())
-    assert dev[1] < 1e-3 and 7 < dev[0] / dev[1] < 14, dev
+    for motion in (FreeDrop(M, g=0.0), _braking(CASE1, 2000.0)):
+        dev = []
+        for factor in (1e2, 1e3):
+            stiff = CASE1.replace(E=CASE1.E * factor)
+            qs = model.simulate(stiff, 12, t_eval=t, model="quasistatic", motion=motion)
+            sh = model.simulate(stiff, 12, t_eval=t, motion=motion, rtol=1e-10)
+            wq = qs.w(x)
+            dev.append(np.abs(sh.w(x) - wq).max() / np.abs(wq).max())
+        assert dev[1] < 1e-3 and 7 < dev[0] / dev[1] < 14, (motion, dev)
 
 
 # --------------------------------------------------------------------- impulse balance
@@ -170,8 +173,9 @@ def test_impulse_balance_of_the_elastic_free_drop(cone, M):
 # ------------------------------------------------------ prescribed speed, independently
 def _integrate_in_time(cone, N, vfun, vdfun, t_eval):
     """(b, q, a) in t from (M6), (M7) and (M9): db/dt = M^-1 (q - gamma v f(a)),
-    dq/dt = -K b / alpha + v' P, da/dt = (v - Q.b') / (pi/4 + Q'.b); then a = 1 and
-    db/dt = M(1)^-1 (q - gamma v f(1)). Returns a(t), b(t), z(t)."""
+    dq/dt = -K b / alpha + (v' - v'(0)) P (the shell at rest and unloaded at contact, t = 0:
+    it carries the change of the frame's acceleration), da/dt = (v - Q.b') / (pi/4 + Q'.b);
+    then a = 1 and db/dt = M(1)^-1 (q - gamma v f(1)). Returns a(t), b(t), z(t)."""
     tab = model.get_tables(N, cone.nu)
     K = tab.K(cone.delta) / cone.alpha
     P = _psi_moments_by_quadrature(tab)
@@ -187,7 +191,7 @@ def _integrate_in_time(cone, N, vfun, vdfun, t_eval):
         a = y[-1]
         b, bdot, Q, dQ = parts(a, y, t)
         adot = (vfun(t) - Q @ bdot) / (np.pi / 4 + dQ @ b)
-        return np.concatenate([bdot, -K @ b + vdfun(t) * P, [adot]])
+        return np.concatenate([bdot, -K @ b + (vdfun(t) - vdfun(0.0)) * P, [adot]])
 
     def full(t, y):
         return y[-1] - 1.0
@@ -199,7 +203,7 @@ def _integrate_in_time(cone, N, vfun, vdfun, t_eval):
 
     def wet(t, y):
         b, bdot, _, _ = parts(1.0, y, t)
-        return np.concatenate([bdot, -K @ b + vdfun(t) * P, [0.0]])
+        return np.concatenate([bdot, -K @ b + (vdfun(t) - vdfun(0.0)) * P, [0.0]])
     second = integrate.solve_ivp(wet, (t_star, t_eval[-1]), first.y[:, -1], method="DOP853",
                                  rtol=1e-12, atol=1e-14, dense_output=True)
     Y = np.array([(first if tk <= t_star else second).sol(tk) for tk in t_eval])
@@ -275,9 +279,11 @@ def test_first_contact_from_a_height():
 # --------------------------------------------------------- penetration, N, tolerances
 def test_free_drop_penetration_keeps_its_energy():
     """After t* the free-drop system is conservative: kinetic energy of (b', v) with the
-    bordered mass matrix (M17) + strain energy - work of gravity on the body is constant (the
-    shell's own weight is neglected, as in the paper); its terms are built here from the
-    tables, not from the code's closed form."""
+    bordered mass matrix (M17) + strain energy + potential of gravity is constant; gravity
+    acts on the whole body, -M g z, and on the shell's deflection, (2 pi / gamma) g P.b (its
+    weight against its displacement relative to the frame, (2 pi/gamma) being the shell's
+    mass per unit modal amplitude). Its terms are built here from the tables, not from the
+    code's closed form."""
     cone, M, N = CASE1, 5.0, 12
     s = model.Solver(cone, N, motion=FreeDrop(M, g=9.81))
     s.advance_to(1.1 * cone.T_sc)
@@ -300,7 +306,8 @@ def test_free_drop_penetration_keeps_its_energy():
         b, bdot = sn.b / cone.w_scale, sn.bdot / cone.V
         x = np.concatenate([bdot, [sn.V / cone.V]])
         z = sn.z / cone.w_scale
-        energy.append(0.5 * x @ A @ x + 2 * np.pi / gam * b @ K @ b / (2 * alpha) - mu * G * z)
+        energy.append(0.5 * x @ A @ x + 2 * np.pi / gam * b @ K @ b / (2 * alpha) - mu * G * z
+                      + 2 * np.pi / gam * G * P @ b)
     energy = np.array(energy)
     assert np.abs(energy - energy[0]).max() < 1e-9 * np.abs(energy).max()
 
@@ -370,3 +377,35 @@ def test_a_receding_body_is_a_wagner_breakdown():
     with pytest.raises(model.WagnerBreakdown, match=r"numerator|contact-line") as err:
         model.simulate(CASE1, 8, motion=motion)
     assert "t = " in str(err.value)
+
+
+def _braking(cone, c=1000.0):
+    """The speed V0 - c t [m/s] from 0.5 T_sc before contact to 3 T_sc: a frame braked at c
+    [m/s2] since before contact, with which the shell is in equilibrium at contact."""
+    t = np.linspace(-0.5, 3.0, 36) * cone.T_sc
+    return PrescribedSpeed(t, cone.V - c * t)
+
+
+@pytest.mark.parametrize("kind", ["shell", "quasistatic", "rigid"])
+@pytest.mark.parametrize("motion", [None, FreeDrop(5.0, g=9.81), _braking(CASE1)],
+                         ids=["constant", "drop", "braking"])
+def test_the_pressure_integrated_over_the_wetted_disc_is_the_force(kind, motion):
+    """Result.pressure (3.41) integrated over the wetted disc, 2 pi int_0^a p r dr (Gauss on
+    r = a sin(theta), which takes the 1/sqrt(a^2 - r^2) edge), against the force F of
+    (M12b), at three times of the impact stage (after t* the pressure is a modal series
+    alone, 1 % off at N = 20, as F_series is). The pressure must leave out the frame's
+    d'Alembert load, which is in the modal equations but is not a pressure (with it the
+    drop's pressure was 0.5-2.8 % off), and the rigid cone's pressure is its own (it was 88 %
+    off: no modal equation). Measured: 2e-4 .. 7e-4 where the added-mass pressure -v' phi_0
+    rides on the modal series (N = 20), 1e-11 at constant speed for the closed forms."""
+    cone = CASE1
+    t = np.array([0.3, 0.5, 0.7]) * cone.T_sc
+    res = model.simulate(cone, 20, t_eval=t, model=kind, motion=motion, rtol=1e-10)
+    th, w = np.polynomial.legendre.leggauss(200)
+    th, w = 0.25 * np.pi * (th + 1.0), 0.25 * np.pi * w
+    exact = motion is None and kind != "shell"
+    for i in range(len(t)):
+        a = res.a[i]
+        r = a * np.sin(th)
+        F_p = 2 * np.pi * np.sum(w * res.pressure(r)[i] * r * a * np.cos(th))
+        assert abs(F_p / res.F[i] - 1.0) < (1e-9 if exact else 1e-3), (i, F_p, res.F[i])

@@ -13,8 +13,10 @@ feeds the pressure and the force (loads.py).
 With motion (motion.py, docs/physics.md "Entry motion") the speed v replaces 1: (3.20)
 gives the depth z = pi a / 4 + b . Q(a) (M8) and the numerator of (3.37) is v - Q.b' (M9).
 The unknown is then the modal momentum in the inertial frame p = q - v P, P_n = int_0^1
-psi_n r dr (M20), with dp/dt = -K b / alpha (no acceleration in it: a jump of v, an input
-held over a communication step, leaves p continuous), and time is an unknown too
+psi_n r dr (M20), with dp/dt = -K b / alpha - gs P (no acceleration in it: a jump of v, an
+input held over a communication step, leaves p continuous; gs the frame's acceleration at
+contact, with which the shell is in equilibrium then: motion.BoundMotion), and time is an
+unknown too
 (dt/da = 1/a'). The velocities follow from the momenta (M21), e = P - gamma f(a):
     prescribed speed: db/dt = M^-1 (p + v(t) e);
     free drop: with u = M^-1 e, m_eff = mu + m_a - (2 pi/gamma) e.u (m_a = 4 a^3/3) and the
@@ -22,7 +24,7 @@ held over a communication step, leaves p continuous), and time is an unknown too
         v = (Pi + (2 pi/gamma) e.M^-1 p) / m_eff,   db/dt = M^-1 p + u v,
 which is one solve with the SPD bordered matrix [(2 pi/gamma) M, -(2 pi/gamma) e;
 -(2 pi/gamma) e^T, mu + m_a] (the kinetic energy's Hessian), not an iteration. The
-accelerations, for the loads only: r_b = -K b/alpha + gamma a' (2 a^2/pi) Q (v - Q.b'),
+accelerations, for the loads only: r_b = -K b/alpha + gamma a' (2 a^2/pi) Q (v - Q.b') - gs P,
 free drop v' = (mu G - 2 pi a B + (2 pi/gamma) u.r_b) / m_eff, and b'' = M^-1 r_b + u v'
 (M16) (v' given for a prescribed speed). At constant speed the paper's equations in (b, q)
 run, operation for operation as before.
@@ -146,6 +148,8 @@ class ImpactSystem:
         if accel:
             k.K_alpha_b = _matvec(self.K_alpha, k.b)
             r_b = -k.K_alpha_b + (g * k.adot * k.num * (2.0 * a**2 / math.pi))[:, None] * Q
+            if m is not None:
+                r_b = r_b - m.gs * self.P                     # the load at contact (M20)
             k.bddot = _matvec(Minv, r_b)                                      # (3.35)
             if m is not None:
                 if m.kind == "free":                                          # (M16)
@@ -182,8 +186,8 @@ class ImpactSystem:
         if self.motion is None:
             return np.concatenate([k.bdot, -_matvec(self.K_alpha, k.b)], axis=1) / \
                 k.adot[:, None]
-        return np.concatenate([k.bdot, -_matvec(self.K_alpha, k.b),                 # (M22)
-                               np.ones((len(k.a), 1))], axis=1) / k.adot[:, None]
+        return np.concatenate([k.bdot, -_matvec(self.K_alpha, k.b) - self.motion.gs * self.P,
+                               np.ones((len(k.a), 1))], axis=1) / k.adot[:, None]   # (M22)
 
     def point(self, a: float, y) -> Point:
         """The state at one point (a, y): a step's end (see Point)."""
@@ -211,7 +215,7 @@ class ImpactSystem:
             g = np.concatenate([-(num / den**2) * k.dQ[0], -(Minv @ k.Q[0]) / den])
             return adot, self.eye + self.gamma * k.S[0], F / adot**2, g
         m, gam, Q, u = self.motion, self.gamma, k.Q[0], k.u[0]
-        F = np.concatenate([k.bdot[0], -(self.K_alpha @ k.b[0]), [1.0]])
+        F = np.concatenate([k.bdot[0], -(self.K_alpha @ k.b[0]) - m.gs * self.P, [1.0]])
         MinvQ = Minv @ Q
         if m.kind == "free":
             G = Minv + (2 * math.pi / gam) * np.outer(u, u) / k.m_eff[0]
@@ -263,13 +267,14 @@ class ImpactSystem:
     def compiled_inputs(self):
         """What the compiled kernel evaluates this system from (model/integrate/kernel.py):
         the hydrodynamic tables, K / alpha, gamma and the motion, None at constant speed, else
-        a dict: kind ("free" or "prescribed") and P = int psi r dr; for a free drop mu, G,
+        a dict: kind ("free" or "prescribed"), P = int psi r dr and the BoundMotion itself
+        ("bound": its gs, known for an input only at contact); for a free drop mu, G,
         v_contact and t_contact of (M19); for a prescribed speed its pieces (motion.Pieces,
         the object itself: it may grow as the run asks for later times)."""
         m = self.motion
         if m is None:
             return self.hydro, self.K_alpha, self.gamma, None
-        motion = {"kind": m.kind, "P": self.P}
+        motion = {"kind": m.kind, "P": self.P, "bound": m}
         if m.kind == "free":
             motion.update(mu=m.mu, G=m.G, v_contact=m.v_contact, t_contact=m.t_contact)
         else:

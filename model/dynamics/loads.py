@@ -53,12 +53,12 @@ def rigid_singular_coefficient(a):
 
 
 def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a, B=None, vdot=None,
-                   P=None) -> np.ndarray:
+                   P=None, gs: float = 0.0) -> np.ndarray:
     """Static modal amplitudes under the rigid cone's pressure at wetted radius a:
     (D + delta T) b = alpha gamma p_n, p_n = int p^(R) psi_n r dr = (8 a^2 / pi^2) Q_n(a) at
     constant speed; with motion (B, v' and P = int psi r dr given) p_n = a B Q_n - v' f_n
-    (the singular load and the added-mass pressure) plus the frame's inertia alpha v' P
-    (M5); shape (*a.shape, N)."""
+    (the singular load and the added-mass pressure) plus the frame's inertia
+    alpha (v' - gs) P, gs the frame's acceleration at contact (M5); shape (*a.shape, N)."""
     a = np.asarray(a, dtype=float)
     if B is None:
         p_n = (8.0 * a[..., None] ** 2 / math.pi**2) * tables.hydro.Q(a)
@@ -67,14 +67,17 @@ def quasi_static_b(tables, alpha: float, gamma: float, delta: float, a, B=None, 
         Q, _, _, f = tables.hydro.at(a)
         vdot = np.asarray(vdot, dtype=float)[..., None]
         load = alpha * gamma * ((a * np.asarray(B))[..., None] * Q - vdot * f) + \
-            alpha * vdot * P
+            alpha * (vdot - gs) * P
     flat = load.reshape(-1, tables.n_modes)
     return np.linalg.solve(tables.K(delta), flat.T).T.reshape(load.shape)
 
 
-def pressure_modes(bddot, K_alpha_b, gamma: float):
-    """p_n of (3.34): (b'' + K b / alpha) / gamma."""
-    return (bddot + K_alpha_b) / gamma
+def pressure_modes(bddot, K_alpha_b, gamma: float, frame=None):
+    """p_n of (3.34): (b'' + K b / alpha) / gamma; with motion less the frame's d'Alembert
+    load `frame` = (v' - gs) P (M7), which is not a pressure."""
+    if frame is None:
+        return (bddot + K_alpha_b) / gamma
+    return (bddot + K_alpha_b - frame) / gamma
 
 
 def pressure(r, a, B, p_n, Q, psi, impact, method: str = "improved"):

@@ -83,6 +83,7 @@ class FreeDrop(Motion):
         else:
             m.t_contact = m.z0
         m.v_contact = 1.0 + m.G * m.t_contact
+        m.gs = m.G
         return m
 
 
@@ -188,6 +189,7 @@ class Pieces:
     grow: object = None                   # callable(t_end) adding pieces, or None
     Z_breaks: list = field(default_factory=list)
     extrapolate: bool = False             # evaluate the last piece past the end (input)
+    version: int = 0                      # counts changes, for copies (the C kernel's)
 
     def __post_init__(self):
         self.coef = np.asarray(self.coef, dtype=float).reshape(-1, 4)
@@ -241,8 +243,17 @@ class Pieces:
         c = np.asarray(c, dtype=float)
         self.coef = np.vstack([self.coef, c[None]])
         self.breaks.append(float(t_end))
+        self.version += 1
         self.Z_breaks.append(self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3
                              + c[3] * h**4 / 4)
+
+    def assign(self, breaks, coef) -> None:
+        """Replace the pieces in place (a restored state): every holder of this object (the
+        penetration stage, the C kernel's copy) sees the new ones."""
+        self.breaks = [float(b) for b in breaks]
+        self.coef = np.asarray(coef, dtype=float).reshape(-1, 4).copy()
+        self._refresh()
+        self.version += 1
 
     @property
     def end(self) -> float:
@@ -287,9 +298,15 @@ class Pieces:
 
 class BoundMotion:
     """A motion in the paper's scales for one cone (see the module docstring). Attributes:
-    kind, z0 (the vertex's initial height / (R sin beta)), t_contact, v_contact, mu, G and,
-    for a prescribed speed, `pieces`. The shell's own weight is neglected (as in the paper):
-    its static sag is 4e-5 of the dynamic deflection of case 1 (docs/physics.md)."""
+    kind, z0 (the vertex's initial height / (R sin beta)), t_contact, v_contact, mu, G, gs
+    and, for a prescribed speed, `pieces`.
+
+    gs is the frame's acceleration at contact, dv/dt(t_c): the shell is taken at rest
+    relative to the frame then and in equilibrium with its load, so that after contact it
+    carries the d'Alembert load of the change alpha (v' - gs) (docs/physics.md (M5)). For a
+    free drop gs = G: in free fall the shell's weight and its inertia cancel, as they do in
+    the drop; at constant speed gs = 0, the paper. The static sag the shell had before
+    contact is left out (4e-5 of the dynamic deflection of case 1)."""
 
     def __init__(self, motion: Motion, cone, z0: float):
         self.motion, self.kind = motion, motion.kind
@@ -300,6 +317,7 @@ class BoundMotion:
         self.mu = math.inf
         self.G = 0.0
         self.t_contact, self.v_contact = self.z0, 1.0
+        self.gs = 0.0
         self.pieces = None
         self.scales = (cone.T_sc, cone.V)
 
@@ -325,14 +343,15 @@ class BoundMotion:
             return {}
         p = self.pieces
         return {"breaks": list(p.breaks), "coef": p.coef.copy(), "last_input": self.last_input,
-                "t_contact": self.t_contact, "v_contact": self.v_contact}
+                "t_contact": self.t_contact, "v_contact": self.v_contact, "gs": self.gs}
 
     def set_state(self, state: dict) -> None:
         if not state:
             return
-        self.pieces = Pieces(list(state["breaks"]), np.array(state["coef"]), extrapolate=True)
+        self.pieces.assign(state["breaks"], state["coef"])
         self.last_input = state["last_input"]
         self.t_contact, self.v_contact = state["t_contact"], state["v_contact"]
+        self.gs = state["gs"]
 
     def extend(self, t0: float, t1: float, V: float) -> None:
         """An input's next interval [t0, t1] [s] with the speed V [m/s] at t0 (InputSpeed)."""
@@ -352,7 +371,7 @@ class BoundMotion:
         if self.t_contact is None:
             self._input_contact()
         elif self.v_contact is None:
-            self.v_contact = float(self.speed(self.t_contact)[0])
+            self._contact_at(self.t_contact)
 
     def _input_contact(self):
         """First contact within the intervals given so far (Z(t) = z0), if any."""
@@ -367,7 +386,7 @@ class BoundMotion:
             else:
                 hi = mid
         self.t_contact = hi
-        self.v_contact = float(self.speed(hi)[0])
+        self._contact_at(hi)
 
     def locate_contact(self):
         """t where the prescribed depth reaches z0 (Z(t) = z0, Z increasing while v > 0)."""
@@ -397,7 +416,12 @@ class BoundMotion:
                 raise MotionError(f"the prescribed motion does not reach the water surface "
                                   f"(z0) before its last sample, t = "
                                   f"{self.horizon * self.scales[0]!r} s")
-        self.v_contact = float(self.speed(self.t_contact)[0])
+        self._contact_at(self.t_contact)
+
+    def _contact_at(self, t: float) -> None:
+        """The speed and the acceleration at contact, from the prescribed speed."""
+        v, vdot, _, _ = self.speed(t)
+        self.v_contact, self.gs = float(np.ravel(v)[0]), float(np.ravel(vdot)[0])
 
     def speed(self, t):
         """v, v', v'', Z(t) at the times t for a prescribed speed."""

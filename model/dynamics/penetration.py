@@ -9,13 +9,14 @@ since M b' = q - gamma f(1) = g is continuous through t* (3.21). The energy
 is conserved exactly by this solution.
 
 With motion (docs/physics.md (M26)-(M30)):
-* a prescribed speed adds the forcing v'(t) e, e = P - gamma f(1) (M13 at a = 1):
-  C'' + Omega^2 C = v'(t) B^T e, solved exactly on each piece of v (a polynomial of
+* a prescribed speed adds the forcing v'(t) e - gs P, e = P - gamma f(1) (M13 at a = 1; gs
+  the frame's acceleration at contact, motion.BoundMotion):
+  C'' + Omega^2 C = v'(t) B^T e - gs B^T P, solved exactly on each piece of v (a polynomial of
   degree <= 2 in v'): particular polynomial plus free vibration; a jump of v (an input held
   over a step) is an impulse, C' jumps by B^T e dv;
 * a free drop couples b and v through the constant bordered matrix (M16): eliminating v',
   M_eff b'' + K b / alpha = s with M_eff = M - (2 pi / gamma) e e^T / (mu + 4/3) (the Schur
-  complement, SPD) and s = e mu G / (mu + 4/3): wet modes of (K, M_eff) about the
+  complement, SPD) and s = e mu G / (mu + 4/3) - gs P: wet modes of (K, M_eff) about the
   static offset b_s = alpha K^-1 s; v and z then follow in closed form from the second row.
 """
 
@@ -91,7 +92,7 @@ class FreeDropPenetration(Penetration):
         self.kappa = 2 * math.pi / gamma
         self.M = M1 - self.kappa * np.outer(self.e, self.e) / self.mu_a      # (M27)
         self.K = tables.K(delta)
-        s = self.e * self.muG / self.mu_a
+        s = self.e * self.muG / self.mu_a - motion.gs * P
         self.b_s = alpha * np.linalg.solve(self.K, s)                          # static offset
         mu, self.B = linalg.eigh(self.K, self.M)
         self.Omega = np.sqrt(mu / alpha)
@@ -130,7 +131,7 @@ class PrescribedPenetration(Penetration):
         P = _moments(tables)
         e = P - gamma * tables.hydro.f1
         self.e_hat = self.B.T @ e
-        self.s_hat = np.zeros(len(self.Omega))
+        self.s_hat = -motion.gs * (self.B.T @ P)
         self.pieces = motion.pieces
         self.Z_star = float(self.pieces.values(self.t_star)[3])
         # segments: start time, the piece it lies in, C and C' there

@@ -438,7 +438,7 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
             *tabs, _addr(Z), _addr(vec), _addr(out))
         if status != -3:
             break
-        motion.ensure(float(out[4]))
+        motion.grow(float(out[4]))
     if status == -2:
         raise MemoryError("Radau kernel: out of memory")
     rate = None if not np.isfinite(out[1]) else float(out[1])
@@ -497,7 +497,7 @@ def stage_rhs(st: StageTables, hydro: HydroArrays, gamma, y, Z, motion=None):
                                     _addr(F), _addr(t_need))
         if status != -3:
             break
-        motion.ensure(float(t_need[0]))
+        motion.grow(float(t_need[0]))
     return F if status == 0 else None
 
 
@@ -516,11 +516,14 @@ def wagner(b, bdot, Q, dQ, v=None):
 
 class MotionArrays:
     """An entry motion as the kernel reads it (radau_kernel.c read_motion): one array of
-    doubles, kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c, 2 pi / gamma, the
-    number of pieces n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed
-    speed (motion.Pieces); built from ImpactSystem.compiled_inputs' motion. A prescribed
-    speed's pieces may grow (a callable sampled as far as asked, an input extended step by
-    step): the array is made again whenever their number changed."""
+    doubles, kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c, 2 pi / gamma, whether
+    the last piece goes on past its end (Pieces.extrapolate: 1 or 0), the number of pieces
+    n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed speed
+    (motion.Pieces), then the N values gs P (gs the frame's acceleration at contact, with
+    which the shell is in equilibrium then: motion.BoundMotion); built from
+    ImpactSystem.compiled_inputs' motion. A prescribed speed's pieces may grow (a callable
+    sampled as far as asked, an input extended step by step) and an input's gs is known only
+    at contact: the array is made again whenever either changed."""
 
     KINDS = {"free": 1, "prescribed": 2}
 
@@ -531,6 +534,7 @@ class MotionArrays:
         self.P_address = self.P.ctypes.data
         self.mu = float(motion.get("mu", math.inf)) if self.free else 0.0
         self.pieces = motion.get("pieces")
+        self.bound = motion["bound"]             # the BoundMotion: gs, read when packing
         self.header = np.array([self.KINDS[self.kind], self.mu, motion.get("G", 0.0),
                                 motion.get("v_contact", 1.0), motion.get("t_contact", 0.0),
                                 2 * math.pi / gamma])
@@ -540,19 +544,31 @@ class MotionArrays:
     def _pack(self):
         p = self.pieces
         if p is None:
-            breaks, coef = [0.0], np.zeros((0, 4))
+            breaks, coef, extrapolate = [0.0], np.zeros((0, 4)), False
         else:
-            breaks, coef = p.breaks, p.coef
-        self._count = len(breaks)
-        self.array = np.concatenate([self.header, [len(breaks) - 1], breaks,
-                                     np.ravel(coef)]).astype(float)
+            breaks, coef, extrapolate = p.breaks, p.coef, p.extrapolate
+        self._count = None if p is None else p.version
+        self._gs = self.bound.gs
+        self.array = np.concatenate([self.header, [float(extrapolate), len(breaks) - 1],
+                                     breaks, np.ravel(coef),
+                                     self.bound.gs * self.P]).astype(float)
         self._address = self.array.ctypes.data
 
     def address(self) -> int:
         """The array's address, made again first if the pieces changed."""
-        if self.pieces is not None and len(self.pieces.breaks) != self._count:
+        if (self.pieces is not None and self.pieces.version != self._count) or \
+                self.bound.gs != self._gs:
             self._pack()
         return self._address
+
+    def grow(self, t: float) -> None:
+        """ensure(t) where the C asked for more pieces (status -3): an error, not another
+        attempt, if none came (an extrapolated speed is known everywhere to the C)."""
+        version = self.pieces.version
+        self.ensure(t)
+        if self.pieces.version == version:
+            raise RuntimeError(f"Radau kernel: asked for the speed at t = {t!r} (units of "
+                               "T_sc), where no piece can be added")
 
     def ensure(self, t: float) -> None:
         """Extend a prescribed speed to t (Pieces.ensure: MotionError past a fixed end)."""

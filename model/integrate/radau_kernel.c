@@ -70,9 +70,10 @@ int wagner(int K, int N, const double *b, const double *bdot, const double *Q,
    c0..c3 of the prescribed speed v(t) = c0 + c1 s + c2 s^2 + c3 s^3, s = t - t_i (Pieces).
    NULL: the constant speed of the paper, y = (b, q); otherwise y = (b, p, t). */
 typedef struct {
-    int kind, np;
+    int kind, np, extrapolate;
     double mu, G, v_c, t_c, c2pg;
     const double *breaks, *coef;
+    const double *gP;     /* gs P: the load the shell is in equilibrium with at contact */
 } Motion;
 
 enum { FREE_DROP = 1, PRESCRIBED = 2 };
@@ -85,9 +86,11 @@ static void read_motion(const double *m, Motion *mo)
     mo->v_c = m[3];
     mo->t_c = m[4];
     mo->c2pg = m[5];
-    mo->np = (int)m[6];
-    mo->breaks = m + 7;
-    mo->coef = m + 8 + mo->np;
+    mo->extrapolate = m[6] != 0.0;
+    mo->np = (int)m[7];
+    mo->breaks = m + 8;
+    mo->coef = m + 9 + mo->np;
+    mo->gP = m + 9 + 5 * (size_t)mo->np;
 }
 
 /* v(t) and v'(t) of a prescribed speed (Pieces.values): the piece of the last break <= t,
@@ -105,10 +108,12 @@ static void speed_at(const Motion *mo, double t, double *v, double *vd)
     if (vd) *vd = c[1] + s * (2.0 * c[2] + s * 3.0 * c[3]);
 }
 
-/* Whether a prescribed speed is known at t (Pieces.ensure would not need to add pieces). */
+/* Whether a prescribed speed is known at t (Pieces.ensure would not need to add pieces):
+   an input's or the samples' last piece goes on past its end (Pieces.extrapolate; the
+   solver truncates the step there). */
 static int speed_known(const Motion *mo, double t)
 {
-    return mo->np > 0 && !(t > mo->breaks[mo->np]);
+    return mo->np > 0 && (mo->extrapolate || !(t > mo->breaks[mo->np]));
 }
 
 /* speed_at for the test against the Python one (Pieces.values): v, v' at K times. */
@@ -395,7 +400,7 @@ static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *
         for (int r = 0; r < N; r++) {
             double acc = 0.0;
             for (int c = 0; c < N; c++) acc += Kalpha[r * N + c] * b[c];
-            Fi[N + r] = -acc * inv_adot;
+            Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;
             Fi[r] *= inv_adot;
         }
         Fi[2 * N] = inv_adot;
@@ -710,9 +715,9 @@ int end_point_motion(int N, const double *mot, double a, const double *L, const 
         double kb = 0.0;
         for (int c = 0; c < N; c++) kb += Kalpha[r * N + c] * b[c];
         slope[r] = bdot[r] / adot;
-        slope[N + r] = -kb / adot;
+        slope[N + r] = -(kb + mo.gP[r]) / adot;
         u[r] = bdot[r] / (adot * adot);
-        u[N + r] = -kb / (adot * adot);
+        u[N + r] = -(kb + mo.gP[r]) / (adot * adot);
         wt[r] = ue[r] * dv_dt;
         double dv_dp = mo.kind == FREE_DROP ? mo.c2pg * ue[r] / m_eff : 0.0;
         g[r] = -(num / (den * den)) * dQ[r];
