@@ -518,10 +518,12 @@ class MotionArrays:
     """An entry motion as the kernel reads it (radau_kernel.c read_motion): one array of
     doubles, kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c, 2 pi / gamma, whether
     the last piece goes on past its end (Pieces.extrapolate: 1 or 0), the number of pieces
-    n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed
-    speed (motion.Pieces); built from ImpactSystem.compiled_inputs' motion. A prescribed
-    speed's pieces may grow (a callable sampled as far as asked, an input extended step by
-    step): the array is made again whenever their number changed."""
+    n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed speed
+    (motion.Pieces), then the N values gs P (gs the frame's acceleration at contact, with
+    which the shell is in equilibrium then: motion.BoundMotion); built from
+    ImpactSystem.compiled_inputs' motion. A prescribed speed's pieces may grow (a callable
+    sampled as far as asked, an input extended step by step) and an input's gs is known only
+    at contact: the array is made again whenever either changed."""
 
     KINDS = {"free": 1, "prescribed": 2}
 
@@ -532,6 +534,7 @@ class MotionArrays:
         self.P_address = self.P.ctypes.data
         self.mu = float(motion.get("mu", math.inf)) if self.free else 0.0
         self.pieces = motion.get("pieces")
+        self.bound = motion["bound"]             # the BoundMotion: gs, read when packing
         self.header = np.array([self.KINDS[self.kind], self.mu, motion.get("G", 0.0),
                                 motion.get("v_contact", 1.0), motion.get("t_contact", 0.0),
                                 2 * math.pi / gamma])
@@ -545,13 +548,16 @@ class MotionArrays:
         else:
             breaks, coef, extrapolate = p.breaks, p.coef, p.extrapolate
         self._count = None if p is None else p.version
+        self._gs = self.bound.gs
         self.array = np.concatenate([self.header, [float(extrapolate), len(breaks) - 1],
-                                     breaks, np.ravel(coef)]).astype(float)
+                                     breaks, np.ravel(coef),
+                                     self.bound.gs * self.P]).astype(float)
         self._address = self.array.ctypes.data
 
     def address(self) -> int:
         """The array's address, made again first if the pieces changed."""
-        if self.pieces is not None and self.pieces.version != self._count:
+        if (self.pieces is not None and self.pieces.version != self._count) or \
+                self.bound.gs != self._gs:
             self._pack()
         return self._address
 

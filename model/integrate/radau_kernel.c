@@ -73,6 +73,7 @@ typedef struct {
     int kind, np, extrapolate;
     double mu, G, v_c, t_c, c2pg;
     const double *breaks, *coef;
+    const double *gP;     /* gs P: the load the shell is in equilibrium with at contact */
 } Motion;
 
 enum { FREE_DROP = 1, PRESCRIBED = 2 };
@@ -89,6 +90,7 @@ static void read_motion(const double *m, Motion *mo)
     mo->np = (int)m[7];
     mo->breaks = m + 8;
     mo->coef = m + 9 + mo->np;
+    mo->gP = m + 9 + 5 * (size_t)mo->np;
 }
 
 /* v(t) and v'(t) of a prescribed speed (Pieces.values): the piece of the last break <= t,
@@ -398,7 +400,7 @@ static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *
         for (int r = 0; r < N; r++) {
             double acc = 0.0;
             for (int c = 0; c < N; c++) acc += Kalpha[r * N + c] * b[c];
-            Fi[N + r] = -acc * inv_adot;
+            Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;
             Fi[r] *= inv_adot;
         }
         Fi[2 * N] = inv_adot;
@@ -713,9 +715,9 @@ int end_point_motion(int N, const double *mot, double a, const double *L, const 
         double kb = 0.0;
         for (int c = 0; c < N; c++) kb += Kalpha[r * N + c] * b[c];
         slope[r] = bdot[r] / adot;
-        slope[N + r] = -kb / adot;
+        slope[N + r] = -(kb + mo.gP[r]) / adot;
         u[r] = bdot[r] / (adot * adot);
-        u[N + r] = -kb / (adot * adot);
+        u[N + r] = -(kb + mo.gP[r]) / (adot * adot);
         wt[r] = ue[r] * dv_dt;
         double dv_dp = mo.kind == FREE_DROP ? mo.c2pg * ue[r] / m_eff : 0.0;
         g[r] = -(num / (den * den)) * dQ[r];
