@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .core import statedata
 from .core.checks import check_positive_int, check_real, check_times
 from .core.cone import Cone
 from .core.tables import N_MAX, get_tables
@@ -29,6 +30,8 @@ from .dynamics.penetration import penetration
 from .dynamics.rigid import rigid_contact_end, rigid_motion
 from .dynamics.wagner import WagnerBreakdown
 from .integrate import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options, make_stepper
+from .integrate.state_data import (step_from_data, step_to_data, stepper_from_data,
+                                   stepper_to_data)
 
 __all__ = ["Solver", "States", "Snapshot", "SolverError", "WagnerBreakdown", "MODELS",
            "W_MAX_POINTS"]
@@ -487,3 +490,93 @@ class Solver:
         if getattr(self.penetration, "pieces", None) is not None:
             self.penetration.pieces = self.motion.pieces      # one speed, shared again
         self.status, self.message = state["status"], state["message"]
+
+    # A state as plain data: what get_state holds, with every object turned into numbers,
+    # strings, None, numpy arrays and lists/tuples/dicts of them, for a saved state that
+    # cannot run code when it is read back (conefmu's FMU state). set_state_data checks all
+    # of it before it changes anything; the penetration stage is not saved but built again
+    # from the impact stage's end (t*, b, b', v, z), as the run built it.
+    STATE_VERSION = 1
+    _STATE_FIELDS = ("version", "n_modes", "model", "method", "stepper", "motion", "step",
+                     "t_step_start", "t_step_end", "t_star", "penetration", "status",
+                     "message")
+    _PENETRATION_FIELDS = ("t_star", "b_star", "bdot_star", "v_star", "z_star")
+
+    def get_state_data(self) -> dict:
+        """`get_state()` as plain data (see above). A run of scipy's methods holds scipy's
+        objects and cannot be saved this way (ValueError)."""
+        pen = self.penetration
+        motion = self.motion.get_state()
+        return {"version": self.STATE_VERSION, "n_modes": self.n_modes, "model": self.model,
+                "method": self.method,
+                "stepper": None if self.stepper is None else stepper_to_data(self.stepper),
+                "motion": {k: (np.array(v) if isinstance(v, np.ndarray) else v)
+                           for k, v in motion.items()},
+                "step": None if self.step is None else step_to_data(self.step),
+                "t_step_start": self.t_step_start, "t_step_end": self.t_step_end,
+                "t_star": self.t_star,
+                "penetration": None if pen is None else
+                {k: (np.array(v) if isinstance(v, np.ndarray) else v)
+                 for k, v in pen.inputs.items()},
+                "status": self.status, "message": self.message}
+
+    def set_state_data(self, data) -> None:
+        """Inverse of get_state_data for a solver of the same settings (n_modes, model,
+        method). Raises ValueError or TypeError naming the field for anything that is not
+        such a state, and then leaves the solver as it was."""
+        d = statedata.fields("solver state", data, self._STATE_FIELDS)
+        if d["version"] != self.STATE_VERSION or type(d["version"]) is not int:
+            raise ValueError(f"solver state of layout version {d['version']!r}; this solver "
+                             f"reads version {self.STATE_VERSION}")
+        for key in ("n_modes", "model", "method"):
+            if d[key] != getattr(self, key) or type(d[key]) is not type(getattr(self, key)):
+                raise ValueError(f"solver state of {key} = {d[key]!r}, this solver has "
+                                 f"{getattr(self, key)!r}")
+        N, n = self.n_modes, self.system.size
+        motion = self.motion.checked_state(d["motion"])
+        step = None if d["step"] is None else step_from_data(d["step"], n)
+        start = statedata.real("solver state t_step_start", d["t_step_start"], 0.0)
+        end = statedata.real("solver state t_step_end", d["t_step_end"], start)
+        t_star = statedata.optional_real("solver state t_star", d["t_star"], 0.0)
+        status = statedata.text("solver state status", d["status"], ("running", "failed"))
+        message = statedata.text("solver state message", d["message"])
+        pen = d["penetration"]
+        if pen is not None:
+            p = statedata.fields("solver state penetration", pen, self._PENETRATION_FIELDS)
+            pen = {"t_star": statedata.real("penetration t_star", p["t_star"], 0.0),
+                   "b_star": statedata.array("penetration b_star", p["b_star"], (N,)),
+                   "bdot_star": statedata.array("penetration bdot_star", p["bdot_star"], (N,)),
+                   "v_star": statedata.real("penetration v_star", p["v_star"]),
+                   "z_star": statedata.real("penetration z_star", p["z_star"])}
+            if t_star is None or pen["t_star"] != t_star:
+                raise ValueError("solver state: a penetration stage that does not start at "
+                                 "t_star")
+        if self.closed_form and (d["stepper"] is not None or step is not None or pen):
+            raise ValueError("solver state: steps or a stepper for a closed-form model")
+        before = self.motion.get_state()
+        try:
+            if motion:
+                self.motion.set_state(motion)
+            m = self.motion
+            contact = not self.closed_form and m.t_contact is not None \
+                and m.v_contact is not None
+            stepper = None
+            if d["stepper"] is not None:
+                if not contact:
+                    raise ValueError("solver state: a stepper before first contact")
+                stepper = make_stepper(self.method, self.system,
+                                       self.system.initial_state(m.t_contact, m.v_contact),
+                                       **self._options)
+                stepper.set_state(stepper_from_data(stepper, d["stepper"]))
+            elif contact:
+                raise ValueError("solver state: no stepper after first contact")
+            penetration_stage = None if pen is None else penetration(
+                self.tables, self.alpha, self.gamma, self.delta, pen["t_star"], pen["b_star"],
+                pen["bdot_star"], pen["v_star"], pen["z_star"], self.system.motion)
+        except BaseException:
+            if before:
+                self.motion.set_state(before)
+            raise
+        self.stepper, self.step, self.penetration = stepper, step, penetration_stage
+        self.t_step_start, self.t_step_end, self.t_star = start, end, t_star
+        self.status, self.message = status, message

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..core import statedata
 from ..core.checks import check_finite_positive, check_real, real_array
 
 __all__ = ["Motion", "ConstantSpeed", "PrescribedSpeed", "FreeDrop", "InputSpeed",
@@ -336,6 +337,38 @@ class BoundMotion:
         p = self.pieces
         return {"breaks": list(p.breaks), "coef": p.coef.copy(), "last_input": self.last_input,
                 "t_contact": self.t_contact, "v_contact": self.v_contact}
+
+    def checked_state(self, state) -> dict:
+        """`state` (plain data from a file, see Solver.set_state_data) checked to be one that
+        get_state gives for this motion: {} unless the speed is an input; for an input, the
+        breaks (a list of finite times increasing from 0), the (pieces, 4) coefficients, the
+        last input (t, v) or None and the contact t_contact, v_contact (each None or finite,
+        v_contact only with t_contact). TypeError or ValueError naming the field otherwise."""
+        if not self.is_input:
+            statedata.fields("motion state", state, ())
+            return {}
+        d = statedata.fields("motion state", state, ("breaks", "coef", "last_input",
+                                                     "t_contact", "v_contact"))
+        breaks = d["breaks"]
+        if not (isinstance(breaks, list) and breaks and breaks[0] == 0.0):
+            raise ValueError("motion state: breaks must be a list of times starting at 0")
+        breaks = [statedata.real("motion state breaks", t, 0.0) for t in breaks]
+        if any(b <= a for a, b in zip(breaks, breaks[1:], strict=False)):
+            raise ValueError("motion state: breaks must increase strictly")
+        coef = statedata.array("motion state coef", d["coef"], (len(breaks) - 1, 4))
+        last = d["last_input"]
+        if last is not None:
+            if not (isinstance(last, (tuple, list)) and len(last) == 2):
+                raise ValueError("motion state: last_input must be (t, v) or None")
+            last = tuple(statedata.real("motion state last_input", x) for x in last)
+        if len(coef) and last is None:
+            raise ValueError("motion state: input intervals without a last input")
+        t_c = statedata.optional_real("motion state t_contact", d["t_contact"], 0.0)
+        v_c = statedata.optional_real("motion state v_contact", d["v_contact"])
+        if v_c is not None and t_c is None:
+            raise ValueError("motion state: a contact speed without a contact time")
+        return {"breaks": breaks, "coef": coef, "last_input": last, "t_contact": t_c,
+                "v_contact": v_c}
 
     def set_state(self, state: dict) -> None:
         if not state:

@@ -204,12 +204,19 @@ class PrescribedPenetration(Penetration):
 
 def penetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star, v_star, z_star,
                 motion) -> Penetration:
-    """The penetration stage of `motion` (a BoundMotion) from the impact stage's end."""
+    """The penetration stage of `motion` (a BoundMotion) from the impact stage's end; its
+    `inputs` are the arguments after delta."""
     kind = "constant" if motion is None else motion.kind
     if kind == "constant":
-        return Penetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star, z_star)
-    if kind == "free":
-        return FreeDropPenetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star,
-                                   v_star, z_star, motion)
-    return PrescribedPenetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star,
-                                 z_star, motion)
+        stage = Penetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star, z_star)
+    elif kind == "free":
+        stage = FreeDropPenetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star,
+                                    v_star, z_star, motion)
+    else:
+        stage = PrescribedPenetration(tables, alpha, gamma, delta, t_star, b_star, bdot_star,
+                                      z_star, motion)
+    # what it was made from: a saved solver state keeps these and builds the stage again
+    stage.inputs = {"t_star": float(t_star), "b_star": np.array(b_star, dtype=float),
+                    "bdot_star": np.array(bdot_star, dtype=float), "v_star": float(v_star),
+                    "z_star": float(z_star)}
+    return stage
