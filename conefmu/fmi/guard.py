@@ -7,12 +7,13 @@ FmiSlave instead (see the package docstring for the traps this works around).
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
 import traceback
 from typing import Callable, Optional
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Real
+from pythonfmu.variables import Boolean, Integer, Real, String
 
 from . import state as _state
 
@@ -228,17 +229,51 @@ class GuardMixin:
         self._guard("terminate", self.on_terminate)
         self._fmi_phase = TERMINATED
 
+    # The getters: one lookup and one call per value reference, from a table built once
+    # ({vr: getter} per type; slot outputs read output_values through a C-level partial).
+    # pythonfmu's own loop does a dict lookup, an isinstance and a Python lambda per
+    # variable: 19 us for ConeFMU's 58 Reals, which libcosim's last-value observer reads
+    # after every step; this costs ~6 us.  Anything unusual (an unknown or negative value
+    # reference, one of another type, a getter that raises) goes through pythonfmu's loop
+    # again, which gives its exact error and the guard's log.
+
+    def _fast_getters(self, var_cls) -> dict:
+        fast = self._fmi_fast
+        if fast is None or fast[0] != len(self.vars):
+            fast = self._fmi_fast = (len(self.vars), {})
+        table = fast[1].get(var_cls)
+        if table is None:
+            convert = {Real: float, Integer: int, Boolean: bool, String: str}[var_cls]
+            table = fast[1][var_cls] = {}
+            for vr, var in self.vars.items():
+                if type(var) is not var_cls:
+                    continue
+                getter = var.getter
+                if var_cls is Real and isinstance(getter, functools.partial) and \
+                        getattr(getter.func, "__self__", None) is self.output_values:
+                    table[vr] = getter                       # a slot: already a float
+                else:
+                    table[vr] = lambda g=getter, c=convert: c(g())
+        return table
+
+    def _get(self, phase: str, var_cls, slow, vrs):
+        try:
+            getters = self._fast_getters(var_cls)
+            return [getters[vr]() for vr in vrs]
+        except Exception:
+            return self._guard(phase, slow, vrs)
+
     def get_real(self, vrs):
-        return self._guard("get_real", super().get_real, vrs)
+        return self._get("get_real", Real, super().get_real, vrs)
 
     def get_integer(self, vrs):
-        return self._guard("get_integer", super().get_integer, vrs)
+        return self._get("get_integer", Integer, super().get_integer, vrs)
 
     def get_boolean(self, vrs):
-        return self._guard("get_boolean", super().get_boolean, vrs)
+        return self._get("get_boolean", Boolean, super().get_boolean, vrs)
 
     def get_string(self, vrs):
-        return self._guard("get_string", super().get_string, vrs)
+        return self._get("get_string", String, super().get_string, vrs)
 
     def _set(self, phase: str, fmi_name: str, setter, vrs, values):
         def set_values():
@@ -259,37 +294,63 @@ class GuardMixin:
     def set_string(self, vrs, values):
         return self._set("set_string", "fmi2SetString", super().set_string, vrs, values)
 
-    # The FMU state handed to the C++ side is an immutable bytes snapshot: pickling at
-    # get time is the deep copy we need anyway (numpy arrays keep changing in place), and
-    # it makes (de)serialization trivial.  The two static methods are called on the
-    # class, where no instance is available to guard, so they never raise: invalid data
-    # is rejected by _set_fmu_state, which can report it.
+    # The FMU state handed to the C++ side is an immutable bytes snapshot in the format of
+    # state.py (CONEFMU-STATE-2, data only): writing it at get time is the deep copy we need
+    # anyway (numpy arrays keep changing in place), and it makes (de)serialization trivial.
+    # The two static methods are called on the class, where no instance is available to
+    # guard, so they never raise: every check is done by _set_fmu_state, which can report
+    # it. The host sees fmi2Fatal for a state it refuses (pythonfmu maps every Python
+    # exception to fmi2Fatal; there is no path to fmi2Error), with the reason in the log.
+
+    def _state_meta(self) -> dict:
+        """Who wrote a state: class, FMI phase and a fingerprint of the variables (names,
+        types, causalities in value-reference order), which tells builds apart whose class
+        names agree (ConeFMU with N_max = 8 and 20)."""
+        import hashlib
+
+        text = "\n".join(
+            f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
+            for vr, var in self.vars.items()
+        )
+        return {
+            "class": type(self).__qualname__,
+            "phase": self._fmi_phase,
+            "variables": hashlib.sha256(text.encode()).hexdigest()[:32],
+        }
 
     def _get_fmu_state(self):
         def snapshot():
-            payload = {
-                "class": type(self).__qualname__,
-                "phase": self._fmi_phase,
-                "state": self.get_full_state(),
-            }
-            return _state.encode(payload)
+            try:
+                return _state.dumps(self._state_meta(), self.get_full_state())
+            except TypeError as exc:
+                raise SlaveError(f"the state of this slave cannot be saved: {exc}") from None
 
         return self._guard("get_fmu_state", snapshot)
 
     def _set_fmu_state(self, state):
         def restore():
             try:
-                payload = _state.decode(state)
-            except ValueError as exc:
-                raise SlaveError(str(exc)) from None
-            if payload.get("class") != type(self).__qualname__:
-                owner, mine = payload.get("class"), type(self).__qualname__
-                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine!r}")
-            self.set_full_state(payload["state"])
+                meta, tree = _state.loads(state)
+            except _state.StateError as exc:
+                raise SlaveError(f"not an FMU state of this FMU: {exc}") from None
+            mine = self._state_meta()
+            if meta.get("class") != mine["class"]:
+                owner = meta.get("class")
+                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine['class']!r}")
+            if meta.get("variables") != mine["variables"]:
+                raise SlaveError(
+                    "FMU state belongs to another build of this FMU (its variables differ)"
+                )
+            phase = meta.get("phase")
+            if phase not in _PHASES:
+                raise SlaveError(f"FMU state: unknown FMI state {phase!r}")
+            try:
+                self.set_full_state(tree)
+            except (TypeError, ValueError, KeyError, IndexError, ArithmeticError) as exc:
+                raise SlaveError(f"FMU state refused: {exc}") from None
             # The FMU state includes the FMI state it was taken in (e.g. stepComplete
             # restored after fmi2Terminate allows doStep again).
-            if payload.get("phase") in _PHASES:
-                self._fmi_phase = payload["phase"]
+            self._fmi_phase = phase
 
         self._guard("set_fmu_state", restore)
 

@@ -3,6 +3,7 @@ description), checking parameters against their ranges, and the default full sta
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, Dict, Optional, Union
 
@@ -44,14 +45,27 @@ class VariablesMixin:
         description: Optional[str] = None,
         getter: Optional[Callable[[], Any]] = None,
         setter: Optional[Callable[[Any], None]] = None,
+        slot: Optional[int] = None,
     ) -> ScalarVariable:
         """Register a variable and remember its XML metadata.
 
         ``vtype`` is float/int/bool/str (-> Real/Integer/Boolean/String).  Without a
         getter the value is the attribute ``self.<name>``, which must exist now because
-        pythonfmu reads start values from it when writing the XML.
+        pythonfmu reads start values from it when writing the XML.  ``slot=k`` (Real
+        outputs): the value is ``self.output_values[k]``, set for all slots at once by
+        :meth:`publish` -- the cheap way to serve many outputs to a master that reads them
+        all after every step (see GuardMixin.get_real).
         """
         var_cls = _PY_TYPES[vtype]
+        if slot is not None:
+            if var_cls is not Real or getter is not None:
+                raise ValueError(f"{name}: slot is for Real variables without a getter")
+            slot = int(slot)
+            if slot < 0:
+                raise ValueError(f"{name}: slot must be >= 0")
+            if len(self.output_values) <= slot:
+                self.output_values.extend([0.0] * (slot + 1 - len(self.output_values)))
+            getter = functools.partial(self.output_values.__getitem__, slot)
         if unit is not None or display_unit is not None or nominal is not None:
             if var_cls is not Real:
                 raise ValueError(f"{name}: unit/displayUnit/nominal are for Real variables only")
@@ -104,6 +118,16 @@ class VariablesMixin:
         kw.setdefault("variability", "continuous" if vtype is float else "discrete")
         return self.declare(name, "output", **kw)
 
+    def publish(self, values) -> None:
+        """Set ``output_values`` (all slots at once) from a sequence or a 1-D array of
+        floats of the same length."""
+        new = values.tolist() if hasattr(values, "tolist") else [float(v) for v in values]
+        if len(new) != len(self.output_values):
+            raise ValueError(
+                f"publish: {len(new)} values for {len(self.output_values)} output slots"
+            )
+        self.output_values[:] = new
+
     def calculated_parameter(self, name: str, **kw) -> ScalarVariable:
         """A calculatedParameter (variability fixed): computed during initialization."""
         kw.setdefault("variability", "fixed")
@@ -137,20 +161,63 @@ class VariablesMixin:
                 )
 
     def get_full_state(self) -> Dict[str, Any]:
-        """Everything needed to resume from here; must be picklable.
+        """Everything needed to resume from here, as plain data: dicts with string keys,
+        lists, tuples, numpy arrays and scalars (numeric), floats, ints, bools, strings and
+        None -- no other objects (state.py writes nothing else).
 
         Default: the values of all registered variables.  Subclasses with hidden state
         extend the dict (``state = super().get_full_state(); state["y"] = self._y``).
-        No copying needed: the dict is pickled immediately.
+        No copying needed: the dict is written to bytes immediately.
         """
         return {"variables": {v.name: v.getter() for v in self.vars.values()}}
 
     def set_full_state(self, state: Dict[str, Any]) -> None:
-        """Inverse of :meth:`get_full_state` (variables without setter are skipped)."""
+        """Inverse of :meth:`get_full_state` (variables without setter are skipped).
+
+        The state may come from a file: check everything (types, shapes, finiteness,
+        ranges) and raise SlaveError, TypeError or ValueError saying what is wrong.  The
+        default checks that ``variables`` names this slave's variables with values of their
+        types (a Real: a float or an int; NaN only where the variable is NaN now).
+        """
+        variables = state.get("variables") if isinstance(state, dict) else None
+        if not isinstance(variables, dict):
+            raise SlaveError("FMU state: no 'variables'")
         by_name = {v.name: v for v in self.vars.values()}
-        for name, value in state.get("variables", {}).items():
-            var = by_name.get(name)
-            if var is not None and var.setter is not None:
-                var.setter(value)
+        unknown = sorted(set(variables) - set(by_name))
+        if unknown:
+            raise SlaveError(f"FMU state: unknown variables {unknown[:5]}")
+        checked = []
+        for name, value in variables.items():
+            var = by_name[name]
+            if not _value_fits(var, value):
+                raise SlaveError(
+                    f"FMU state: {type(var).__name__} variable '{name}' cannot be {value!r}"
+                )
+            if var.setter is not None:
+                checked.append((var, value))
+        for var, value in checked:
+            var.setter(value)
 
     # ---- logging ---------------------------------------------------------------------
+
+
+def _value_fits(var: ScalarVariable, value) -> bool:
+    """Whether a restored value has the type of the variable (numpy scalars accepted)."""
+    import numbers
+
+    if isinstance(var, Boolean):
+        return isinstance(value, bool)
+    if isinstance(value, bool):
+        return False
+    if isinstance(var, Integer):
+        return isinstance(value, numbers.Integral)
+    if isinstance(var, Real):
+        if not isinstance(value, numbers.Real):
+            return False
+        if not math.isfinite(value):
+            now = var.getter()
+            return isinstance(now, numbers.Real) and not math.isfinite(now)
+        return True
+    if isinstance(var, String):
+        return isinstance(value, str)
+    return False

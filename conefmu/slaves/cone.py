@@ -23,6 +23,7 @@ from conefmu.fmi import DefaultExperiment, FmiSlave, SlaveError, StepDiscard
 
 import model
 from model.analysis import fidelity
+from model.core import statedata
 from model.dynamics.motion import InputSpeed, MotionError
 from model.integrate import DEFAULT_RTOL, kernel
 from model.solver import W_MAX_POINTS
@@ -32,6 +33,8 @@ MOTIONS = ("constant", "input", "free_drop")
 GAUGE_DEFAULTS = (0.25, 0.5, 0.75, 0.95)
 STRAINS = ("xx_inner", "xx_outer", "tt_inner", "tt_outer")
 _CONE = model.Cone()        # defaults: the paper's case 2 at V = 12 m/s
+_B0 = 4                     # slot of b[1]: a, adot, F, w_max come first
+_PER_GAUGE = 1 + len(STRAINS)
 
 
 class ConeFMUBase(FmiSlave):
@@ -84,35 +87,36 @@ class ConeFMUBase(FmiSlave):
                 description=f"strain gauge {k + 1}: position along the generator, x/R in (0, 1]",
                 getter=lambda k=k: self._gauges[k],
                 setter=lambda v, k=k: self._gauges.__setitem__(k, float(v)))
-        self._out = {"a": 0.0, "adot": 0.0, "F": 0.0, "w_max": 0.0}
+        # The Real outputs are slots of one vector (FmiSlave.output_values), in this order:
+        # a, adot, F, w_max, b[1..n_max], per gauge w and the four strains, then the body's
+        # V_body, z, acc, m_added; _publish computes it with two matrix-vector products and
+        # sets it at once.
         self._stage = 1
-        self._b = np.zeros(self.n_max)
-        self._gauge_out = np.zeros((4, 1 + len(STRAINS)))
         out = self.output
         out("a", unit="m", description="wetted radius of the cone (R once fully wetted)",
-            getter=lambda: self._out["a"])
-        out("adot", unit="m/s", description="speed of the contact line",
-            getter=lambda: self._out["adot"])
+            slot=0)
+        out("adot", unit="m/s", description="speed of the contact line", slot=1)
         out("stage", vtype=int, description="1: impact stage (a < R), 2: penetration stage",
             getter=lambda: self._stage)
-        out("F", unit="N", description="hydrodynamic force on the cone (upward)",
-            getter=lambda: self._out["F"])
+        out("F", unit="N", description="hydrodynamic force on the cone (upward)", slot=2)
         out("w_max", unit="m", description="largest |normal deflection| over the shell now",
-            getter=lambda: self._out["w_max"])
+            slot=3)
         for n in range(self.n_max):
             out(f"b[{n + 1}]", unit="m",
                 description=f"amplitude of plate mode {n + 1} (0 if {n + 1} > N)",
-                getter=lambda n=n: float(self._b[n]))
+                slot=_B0 + n)
+        g0 = _B0 + self.n_max
         for k in range(4):
             out(f"gauge{k + 1}.w", unit="m", description=f"normal deflection at gauge {k + 1}",
-                getter=lambda k=k: float(self._gauge_out[k, 0]))
+                slot=g0 + k * _PER_GAUGE)
             for j, name in enumerate(STRAINS):
                 surface = "inner (dry, upper)" if "inner" in name else "outer (wetted)"
                 direction = "along the generator" if name.startswith("xx") else "azimuthal"
                 out(f"gauge{k + 1}.eps_{name}", unit="1",
                     description=f"strain {direction} on the {surface} surface at gauge "
                                 f"{k + 1}, tension positive",
-                    getter=lambda k=k, j=j: float(self._gauge_out[k, 1 + j]))
+                    slot=g0 + k * _PER_GAUGE + 1 + j)
+        self._body0 = g0 + 4 * _PER_GAUGE                       # slot of V_body
         # the motion (issue 13), declared last so that the variables above keep their
         # value references
         self.motion, self.mass, self.g, self.z0, self.V_in = "constant", 1000.0, 9.81, 0.0, c.V
@@ -132,17 +136,17 @@ class ConeFMUBase(FmiSlave):
                                "at the start of each communication step and continued over "
                                "it linearly with the slope of the last two values read (held "
                                "over the first step)")
-        self._body = {"V_body": c.V, "z": 0.0, "acc": 0.0, "m_added": 0.0}
+        b0 = self._body0
         out("V_body", unit="m/s", description="speed of the body, downward positive",
-            getter=lambda: self._body["V_body"])
+            slot=b0)
         out("z", unit="m", description="depth of the vertex below the undisturbed surface "
-                                       "(negative before contact)",
-            getter=lambda: self._body["z"])
+                                       "(negative before contact)", slot=b0 + 1)
         out("acc", unit="m/s2", description="acceleration of the body dV/dt (negative while "
-                                            "the water decelerates it)",
-            getter=lambda: self._body["acc"])
+                                            "the water decelerates it)", slot=b0 + 2)
         out("m_added", unit="kg", description="added mass of the wetted disc, 4 rho a^3 / 3",
-            getter=lambda: self._body["m_added"])
+            slot=b0 + 3)
+        self.output_values[b0] = c.V
+        self._values = np.array(self.output_values)               # what _publish fills
         self._solver = None
         self._t_comm = 0.0
 
@@ -201,9 +205,12 @@ class ConeFMUBase(FmiSlave):
             self.log(f"kernel: {kernel.describe()}")
         gauges = np.array(self._gauges)
         self._w_op = self._solver.deflection_operator(np.linspace(0.0, 1.0, W_MAX_POINTS))
-        self._gauge_w = self._solver.deflection_operator(gauges)
         ops = self._solver.strain_operators(gauges)
-        self._gauge_ops = np.stack([ops[name] for name in STRAINS])     # (4 strains, N, 4)
+        # b -> (w, 4 strains) at each gauge in the slot order: one (N, 4 x 5) operator
+        per_gauge = [self._solver.deflection_operator(gauges)] + [ops[name] for name in STRAINS]
+        self._gauge_op = np.ascontiguousarray(
+            np.stack(per_gauge, axis=-1).reshape(n_modes, 4 * _PER_GAUGE))
+        self._values = np.zeros(len(self.output_values))
         self._t_comm = getattr(self, "_start_time", 0.0)
         if self.motion == "input":
             self._publish_body_only(self.V_in)
@@ -228,42 +235,66 @@ class ConeFMUBase(FmiSlave):
 
     def _publish_body_only(self, V):
         """Outputs before the first step of an input-driven motion: nothing has moved yet."""
-        self._body = {"V_body": float(V), "z": -float(self.z0), "acc": 0.0, "m_added": 0.0}
+        v = self._values
+        v[:] = 0.0
+        v[self._body0:self._body0 + 4] = float(V), -float(self.z0), 0.0, 0.0
+        self.publish(v)
 
     def _publish(self, snap):
-        N = self._solver.n_modes
-        self._out = {"a": float(snap.a), "adot": float(snap.adot), "F": float(snap.F),
-                     "w_max": float(np.abs(snap.b @ self._w_op).max())}
-        self._stage = int(snap.stage)
-        self._b = np.zeros(self.n_max)
-        self._b[:N] = snap.b
-        self._gauge_out = np.empty((4, 1 + len(STRAINS)))
-        self._gauge_out[:, 0] = snap.b @ self._gauge_w
-        self._gauge_out[:, 1:] = np.einsum("n,snk->ks", snap.b, self._gauge_ops)
-        self._body = {"V_body": float(snap.V), "z": float(snap.z), "acc": float(snap.acc),
-                      "m_added": float(snap.m_added)}
-        if not (np.all(np.isfinite(self._gauge_out)) and np.all(np.isfinite(self._b))
-                and all(math.isfinite(v) for v in self._out.values())
-                and all(math.isfinite(v) for v in self._body.values())):
+        """All Real outputs from the snapshot, into their slots at once (b[N+1..] stay 0)."""
+        b, v, b0 = snap.b, self._values, self._body0
+        v[0], v[1], v[2] = snap.a, snap.adot, snap.F
+        v[3] = np.abs(b @ self._w_op).max()
+        v[_B0:_B0 + len(b)] = b
+        v[_B0 + self.n_max:b0] = b @ self._gauge_op
+        v[b0], v[b0 + 1], v[b0 + 2], v[b0 + 3] = snap.V, snap.z, snap.acc, snap.m_added
+        if not np.isfinite(v).all():
             raise model.SolverError(f"non-finite outputs at t = {snap.t:.6g} s")
+        self.publish(v)
+        self._stage = int(snap.stage)
 
     # --------------------------------------------------------------- state
+    # Plain data only (conefmu/fmi/state.py): the solver's get_state_data, the output vector
+    # (the body's outputs included), stage, the last communication point and the
+    # experiment's start time.
+    _STATE_FIELDS = ("variables", "solver", "values", "stage", "t_comm", "start_time")
+
     def get_full_state(self):
         state = super().get_full_state()
-        state.update(solver=None if self._solver is None else self._solver.get_state(),
-                     out=dict(self._out), stage=self._stage, b=self._b.copy(),
-                     gauge_out=self._gauge_out.copy(), t_comm=self._t_comm,
-                     body=dict(self._body))
+        state.update(solver=None if self._solver is None else self._solver.get_state_data(),
+                     values=np.array(self.output_values), stage=self._stage,
+                     t_comm=self._t_comm, start_time=getattr(self, "_start_time", 0.0))
         return state
 
     def set_full_state(self, state):
-        super().set_full_state(state)
-        if state.get("solver") is not None and self._solver is not None:
-            self._solver.set_state(state["solver"])
-        self._out, self._stage = dict(state["out"]), state["stage"]
-        self._b, self._gauge_out = state["b"].copy(), state["gauge_out"].copy()
-        self._t_comm = state["t_comm"]
-        self._body = dict(state["body"])
+        """Restore a state of get_full_state, checked first. If the state's parameters are
+        not those the solver was built with (or there is no solver yet: a fresh instance),
+        the solver is built again from them, as fmi2ExitInitializationMode would."""
+        if not isinstance(state, dict) or set(state) != set(self._STATE_FIELDS):
+            raise SlaveError(f"FMU state: fields are not {', '.join(self._STATE_FIELDS)}")
+        values = statedata.array("FMU state: values", state["values"],
+                                 (len(self.output_values),))
+        if state["stage"] not in (0, 1, 2) or type(state["stage"]) is not int:
+            raise SlaveError(f"FMU state: stage {state['stage']!r} is not 0, 1 or 2")
+        t_comm = statedata.real("FMU state: t_comm", state["t_comm"])
+        start = statedata.real("FMU state: start_time", state["start_time"])
+        solver = state["solver"]
+        if solver is not None and not isinstance(solver, dict):
+            raise SlaveError("FMU state: solver is not a solver state")
+        params = [v for v in self.vars.values() if v.causality.name == "parameter"]
+        before = [v.getter() for v in params]
+        super().set_full_state(state)                   # checked; sets the parameters
+        self._start_time = start
+        if solver is None:
+            self._solver = None
+        else:
+            if self._solver is None or before != [v.getter() for v in params]:
+                self.validate_parameters()
+                self.on_exit_initialization()
+            self._solver.set_state_data(solver)
+        self.publish(values)
+        self._values[:] = values
+        self._stage, self._t_comm = state["stage"], t_comm
 
 
 class ConeFMU(ConeFMUBase):
