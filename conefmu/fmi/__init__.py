@@ -17,8 +17,9 @@ from .exit_hook import (finalize_pythonfmu_libraries, install_exit_workaround,
                         loaded_pythonfmu_libraries)
 from .guard import SlaveError, StepDiscard
 from .slave import FmiSlave
+from .threads import THREAD_STATES, ThreadStates
 from .xml import UNITS, UnitDef
 
 __all__ = ["DefaultExperiment", "FmiSlave", "SlaveError", "StepDiscard", "UnitDef", "UNITS",
            "build_fmu", "install_exit_workaround", "finalize_pythonfmu_libraries",
-           "loaded_pythonfmu_libraries"]
+           "loaded_pythonfmu_libraries", "THREAD_STATES", "ThreadStates"]

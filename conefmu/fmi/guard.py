@@ -16,6 +16,7 @@ from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from . import state as _state
+from .threads import keep_thread_state as _keep_thread_state
 
 __all__ = ["SlaveError", "StepDiscard", "GuardMixin", "ENTRY_POINTS", "INSTANTIATED",
            "INITIALIZATION_MODE", "STEP_COMPLETE", "TERMINATED"]
@@ -153,7 +154,11 @@ class GuardMixin:
 
     # ---- pythonfmu entry points (do not override) ------------------------------------
 
+    # Every entry point first keeps the calling thread's Python thread state (threads.py).
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        _keep_thread_state()
+
         def setup():
             self._require_phase("fmi2SetupExperiment", INSTANTIATED)
             self.on_setup_experiment(start_time, stop_time, tolerance)
@@ -161,6 +166,8 @@ class GuardMixin:
         self._guard("setup_experiment", setup)
 
     def enter_initialization_mode(self):
+        _keep_thread_state()
+
         def enter():
             self._require_phase("fmi2EnterInitializationMode", INSTANTIATED)
             self.on_enter_initialization()
@@ -169,6 +176,7 @@ class GuardMixin:
         self._guard("enter_initialization_mode", enter)
 
     def exit_initialization_mode(self):
+        _keep_thread_state()
         self._guard(
             "exit_initialization_mode",
             self._require_phase,
@@ -190,6 +198,7 @@ class GuardMixin:
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
+        _keep_thread_state()
         if self._fmi_phase != STEP_COMPLETE:
             self._guard(
                 f"do_step(t={current_time!r}, dt={step_size!r})",
@@ -226,6 +235,7 @@ class GuardMixin:
                     raise StepDiscard(f"output '{var.name}' is {value!r}")
 
     def terminate(self):
+        _keep_thread_state()
         self._guard("terminate", self.on_terminate)
         self._fmi_phase = TERMINATED
 
@@ -257,6 +267,7 @@ class GuardMixin:
         return table
 
     def _get(self, phase: str, var_cls, slow, vrs):
+        _keep_thread_state()
         try:
             getters = self._fast_getters(var_cls)
             return [getters[vr]() for vr in vrs]
@@ -276,6 +287,8 @@ class GuardMixin:
         return self._get("get_string", String, super().get_string, vrs)
 
     def _set(self, phase: str, fmi_name: str, setter, vrs, values):
+        _keep_thread_state()
+
         def set_values():
             self._check_settable(fmi_name, vrs)
             return setter(vrs, values)
@@ -319,6 +332,8 @@ class GuardMixin:
         }
 
     def _get_fmu_state(self):
+        _keep_thread_state()
+
         def snapshot():
             try:
                 return _state.dumps(self._state_meta(), self.get_full_state())
@@ -328,6 +343,8 @@ class GuardMixin:
         return self._guard("get_fmu_state", snapshot)
 
     def _set_fmu_state(self, state):
+        _keep_thread_state()
+
         def restore():
             try:
                 meta, tree = _state.loads(state)
