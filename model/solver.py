@@ -38,6 +38,7 @@ __all__ = ["Solver", "States", "Snapshot", "SolverError", "WagnerBreakdown", "MO
 
 MODELS = ("shell", "plate", "quasistatic", "rigid")
 W_MAX_POINTS = 401        # points along the generator over which max |w| is taken
+_EPS = float(np.finfo(float).eps)
 
 
 class SolverError(ArithmeticError):
@@ -356,6 +357,10 @@ class Solver:
             g_lo[i:j], g_hi[i:j] = t0 - tau[i:j], t1 - tau[i:j]
             steps.append(step)
             starts.append(i)
+        if K == 1:                  # one time (an FMU's doStep): the same on Python floats
+            a1, y1 = self._wetted_radius(float(tau[0]), steps[0], float(g_lo[0]),
+                                         float(g_hi[0]))
+            return np.array([a1]), y1
         dense = Step.y_each(steps, starts + [K])
         a = np.where(g_hi <= 0, hi, lo)                  # at or past an end: that end
         Y = dense(np.arange(K), a)
@@ -384,6 +389,38 @@ class Solver:
             done = (np.abs(g) <= 2 * eps * tau[act]) | (step_size <= 2 * eps * x) | \
                 (hi[act] - lo[act] <= 4 * eps * x)
             act = act[~done]
+        return a, Y
+
+    def _wetted_radius(self, tau: float, step, g_lo: float, g_hi: float):
+        """`_wetted_radii` for one time, on Python floats: each iterate, its dense output and
+        its t(a) are the same IEEE operations in the same order, so the result is the batched
+        one to the last bit (tests/test_sampling.py), without the dozens of numpy calls on
+        arrays of one element that the batched bookkeeping costs (~2/3 of the root for the
+        one time of a communication step). Returns a and y(a) of shape (1, n)."""
+        lo, hi = step.a0, step.a1
+        a = hi if g_hi <= 0 else lo                      # at or past an end: that end
+        if not (g_hi > 0 and g_lo < 0):
+            return a, step.y_many([a])
+        time, eps = self.system.time, _EPS
+        prev_a, prev_g, cur_a, cur_g = lo, g_lo, hi, g_hi
+        Y = None
+        for _ in range(60):
+            den = cur_g - prev_g
+            x = cur_a - cur_g * (cur_a - prev_a) / den if den != 0 else math.nan
+            if not (lo < x < hi):
+                fp = lo - g_lo * (hi - lo) / (g_hi - g_lo)
+                x = fp if lo < fp < hi else 0.5 * (lo + hi)
+            Y = step.y_many([x])
+            g = float(time(np.array([x]), Y)[0]) - tau                               # (3.20)
+            a = x
+            if g < 0:
+                lo, g_lo = x, g
+            elif g > 0:
+                hi, g_hi = x, g
+            step_size = abs(x - cur_a)
+            prev_a, prev_g, cur_a, cur_g = cur_a, cur_g, x, g
+            if abs(g) <= 2 * eps * tau or step_size <= 2 * eps * x or hi - lo <= 4 * eps * x:
+                break
         return a, Y
 
     def _chunks(self, K: int):
