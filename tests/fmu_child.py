@@ -94,7 +94,7 @@ def run_case(unzip_dir, md, case):
     except FMICallException as exc:
         out["failed"] = failure(exc)
         out["t_fail"] = t if out.get("initialised") else None
-    out["messages"] = host.messages(min_status=2)        # discard, error, fatal
+    out["messages"] = host.messages(min_status=1)        # warning, discard, error, fatal
     if out["failed"] and out["failed"]["status"] == 2:   # Discard: the FMU is still usable
         host.fmu.terminate()
     host.fmu.freeInstance()

@@ -30,7 +30,7 @@ from fmpy.validation import validate_fmu  # noqa: E402
 from conefmu import fmi  # noqa: E402
 from support import hosts as fmi_testing  # noqa: E402
 
-FATAL, DISCARD, ERROR = 4, 2, 3
+FATAL, DISCARD, ERROR, WARNING = 4, 2, 3, 1
 X0, K, M = 0.01, 100.0, 1.0
 OMEGA = math.sqrt(K / M)
 
@@ -162,6 +162,34 @@ def test_log_escapes_percent_signs():
     assert slave.log_queue[-1].msg == "100%% done"  # the wrapper uses it as a printf format
 
 
+def test_warnings_during_an_fmi_call_go_to_that_instances_log():
+    import threading
+    import warnings
+
+    from pythonfmu.enums import Fmi2Status
+    from toy_slave import ToyOscillator
+
+    slave = ToyOscillator(instance_name="direct")
+    seen = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, *args, **kw: seen.append(str(message))
+        fmi.route_warnings_to_fmi_logger()
+
+        def call():  # an FMI call that warns, while another thread warns too
+            warnings.warn("inside (100%)", RuntimeWarning, stacklevel=1)
+            other = threading.Thread(target=warnings.warn, args=("other thread",))
+            other.start()
+            other.join()
+
+        slave._guard("get_real", call)
+        warnings.warn("outside", stacklevel=1)
+    logged = [m for m in slave.log_queue if "inside" in m.msg]
+    assert len(logged) == 1 and logged[0].status == Fmi2Status.warning
+    assert logged[0].msg.startswith("RuntimeWarning: inside (100%%) [test_fmi_plumbing.py:")
+    assert seen == ["other thread", "outside"]
+
+
 # ---- simulation -----------------------------------------------------------------------
 
 
@@ -248,10 +276,11 @@ def test_discarded_step_keeps_state_and_host_continues(toy_fmu, toy_dir):
     assert info.value.status == DISCARD
     assert slave.fmu.getBooleanStatus(fmi2Terminated) is True
     assert slave.fmu.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(t)
-    discards = [r for r in slave.logs if r.status == DISCARD]
+    discards = [r for r in slave.logs if r.category == "logStatusDiscard"]
     assert discards and "request_discard" in discards[-1].message
     assert "(100% deliberate)" in discards[-1].message  # '%' survived the printf proxy
-    assert discards[-1].category == "logStatusDiscard"
+    # Status warning, not discard: libcosim prints discard-status messages at debug only.
+    assert discards[-1].status == WARNING
     assert outputs(slave) == before
 
     fmi_testing.set_values(slave, {"request_discard": False})
@@ -267,13 +296,13 @@ def test_too_large_step_and_non_finite_outputs_discard(toy_fmu, toy_dir):
     with pytest.raises(FMICallException) as info:
         slave.fmu.doStep(0.0, 0.5)  # omega*h = 5
     assert info.value.status == DISCARD
-    assert "smaller step" in slave.messages(DISCARD)[-1]
+    assert "smaller step" in slave.messages(WARNING)[-1]
     slave.fmu.doStep(0.0, 0.01)  # the master retries with a smaller step
     fmi_testing.set_values(slave, {"force": math.inf})
     with pytest.raises(FMICallException) as info:
         slave.fmu.doStep(0.01, 0.01)
     assert info.value.status == DISCARD
-    assert "output 'x' is nan" in slave.messages(DISCARD)[-1]
+    assert "output 'x' is nan" in slave.messages(WARNING)[-1]
     slave.fmu.terminate()
     slave.fmu.freeInstance()
 
@@ -442,8 +471,9 @@ COSIM_CHILD = """
     execution.add_observer(observer)
     vr = {v.name.decode(): v.reference for v in execution.slave_variables(index)}
     assert execution.real_initial_value(index, vr["damping"], 0.0)
-    if sys.argv[2] == "defer":
+    if sys.argv[2] in ("defer", "auto"):
         assert execution.real_initial_value(index, vr["mass"], -1.0)
+    if sys.argv[2] == "defer":
         assert execution.boolean_initial_value(index, vr["defer_init_errors"], True)
     ok = execution.step(100)
     report = {"ok": ok, "time_ns": execution.status().current_time}
@@ -462,9 +492,38 @@ def test_libcosim_steps_the_fmu_and_reads_outputs(toy_fmu):
     assert out["v"] == pytest.approx(-X0 * OMEGA * math.sin(OMEGA), abs=1e-7)
 
 
-def test_libcosim_survives_a_bad_parameter_with_deferred_init_errors(toy_fmu):
-    # With the default "fatal" policy libcosim calls std::terminate (SIGABRT).
-    rc, out, text = run_child(COSIM_CHILD, toy_fmu, "defer")
+@pytest.mark.parametrize("policy", ["defer", "auto"])
+def test_libcosim_survives_a_bad_parameter_with_deferred_init_errors(toy_fmu, policy):
+    # With the "fatal" policy libcosim calls std::terminate (SIGABRT); "auto" (the toy's
+    # default) defers because libcosim is in the process.
+    rc, out, text = run_child(COSIM_CHILD, toy_fmu, policy)
     assert rc == 0, text
     assert out["ok"] is False and out["time_ns"] == 0
     assert "parameter 'mass'" in text and "deferred" in text
+    # the doStep that fails says why, with a status libcosim prints at its default levels
+    assert "[FMI status=error, category=logStatusError] do_step(t=0.0" in text
+    assert "discarded: initialization failed: parameter 'mass'" in text
+
+
+def test_host_detection_defers_only_in_libcosim(monkeypatch):
+    from conefmu.fmi import hosts
+
+    monkeypatch.setattr(hosts, "_HOST_ENDS_ON_INIT_ERROR", None)
+    monkeypatch.delenv("CONEFMU_INIT_ERRORS", raising=False)
+    code = """
+        import json, sys
+        from conefmu.fmi import hosts
+        before = hosts.host_ends_process_on_init_error()
+        hosts._HOST_ENDS_ON_INIT_ERROR = None
+        from libcosimpy._internal import libcosimc
+        libcosimc()                                      # loads libcosimc.so
+        print(json.dumps({"detected": [before, hosts.host_ends_process_on_init_error()]}))
+    """
+    env = dict(__import__("os").environ, PYTHONPATH=str(REPO))
+    env.pop("CONEFMU_INIT_ERRORS", None)
+    rc, out, text = run_child(code, env=env)
+    assert rc == 0, text
+    assert out["detected"] == [False, True]
+    for forced, expect in (("defer", True), ("fatal", False)):
+        monkeypatch.setenv("CONEFMU_INIT_ERRORS", forced)
+        assert hosts.host_ends_process_on_init_error() is expect

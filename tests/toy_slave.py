@@ -46,7 +46,8 @@ class ToyOscillator(FmiSlave):
         self.parameter(
             "defer_init_errors",
             vtype=bool,
-            description="plumbing switch: init_error_policy 'defer' instead of 'fatal'",
+            description="plumbing switch: init_error_policy 'defer' instead of 'auto' "
+            "(fatal, except in libcosim)",
         )
         self.input("force", unit="N", description="external force")
         self.input("request_discard", vtype=bool, description="make the next step discard")
@@ -73,7 +74,7 @@ class ToyOscillator(FmiSlave):
 
     @property
     def init_error_policy(self):
-        return "defer" if self.defer_init_errors else "fatal"
+        return "defer" if self.defer_init_errors else "auto"
 
     def validate_parameters(self):
         super().validate_parameters()  # declared ranges

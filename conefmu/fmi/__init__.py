@@ -16,10 +16,13 @@ from .build import build_fmu
 from .exit_hook import (finalize_pythonfmu_libraries, install_exit_workaround,
                         loaded_pythonfmu_libraries)
 from .guard import SlaveError, StepDiscard
+from .hosts import host_ends_process_on_init_error
 from .slave import FmiSlave
 from .threads import THREAD_STATES, ThreadStates
+from .warn import route_warnings_to_fmi_logger
 from .xml import UNITS, UnitDef
 
 __all__ = ["DefaultExperiment", "FmiSlave", "SlaveError", "StepDiscard", "UnitDef", "UNITS",
            "build_fmu", "install_exit_workaround", "finalize_pythonfmu_libraries",
-           "loaded_pythonfmu_libraries", "THREAD_STATES", "ThreadStates"]
+           "loaded_pythonfmu_libraries", "THREAD_STATES", "ThreadStates",
+           "host_ends_process_on_init_error", "route_warnings_to_fmi_logger"]

@@ -1,30 +1,63 @@
-"""The exit-time abort of pythonfmu 0.7.0 and its workaround (see the package docstring)."""
+"""The exit-time crash of pythonfmu 0.7.0 and its fix: pythonfmu's own finaliser registered
+with libc's exit handlers, last (see the comment below; docs/fmi.md)."""
 
 from __future__ import annotations
 
-import atexit
 import ctypes
 import os
 import sys
 import threading
+from typing import Any, Dict
 
-__all__ = ["install_exit_workaround", "finalize_pythonfmu_libraries",
+__all__ = ["install_exit_workaround", "refresh_exit_hook", "finalize_pythonfmu_libraries",
            "loaded_pythonfmu_libraries"]
 
 #
-# pythonfmu's library keeps a static std::shared_ptr<PyState>.  When the process exits
-# with the library still loaded (always, in practice: the library contains
-# STB_GNU_UNIQUE symbols so dlclose never unloads it; and fmpy does not even free an
-# instance after an error), exit() first runs the C++ static destructor of that
-# shared_ptr and then the ELF destructor onLibraryUnload() -> finalizePythonInterpreter()
-# -> `pyState = nullptr` on the already destroyed shared_ptr, releasing the freed control
-# block a second time (valgrind: invalid read in finalizePythonInterpreter from _dl_fini).
-# glibc then sometimes aborts with "corrupted double-linked list".  Calling the exported
-# finalizePythonInterpreter() from a Python atexit hook releases the state while it is
-# still alive; the two later calls then see an empty shared_ptr and do nothing.
+# pythonfmu's library keeps a static std::shared_ptr<PyState>.  Its C++ destructor is
+# registered with __cxa_atexit when the library is loaded (dlopen), and the library is never
+# unloaded (it has STB_GNU_UNIQUE symbols; fmpy does not even free an instance after an
+# error), so exit() runs it; then _dl_fini runs the ELF destructor onLibraryUnload() ->
+# finalizePythonInterpreter() -> `pyState = nullptr` on the destroyed shared_ptr.  Two bugs
+# follow, one per kind of host:
+#
+# * C hosts (no Python in the process; pythonfmu owns the interpreter): ~PyState joins
+#   pythonfmu's own thread, which runs Py_Finalize.  exit handlers run in reverse order of
+#   registration, so every handler registered *after* the library was loaded has already
+#   run: the C++ static destructors of the extension modules imported since (numpy's
+#   _multiarray_umath, scipy.special's ufunc tables, the pybind11 internals of scipy.optimize
+#   /fft/spatial, thousands of std::string statics of HiGHS...).  Py_Finalize then frees
+#   Python objects that point into that freed memory: SIGSEGV or "corrupted double-linked
+#   list" (gdb: exit -> ~shared_ptr<PyState> -> join -> Py_FinalizeEx -> gc -> free).  It
+#   needs the scipy.optimize/integrate imports of a cold table build to show (15 of 20 runs).
+# * Python hosts (the interpreter is the host's; ~PyState does no Python call): the second
+#   release of the control block by onLibraryUnload (valgrind: invalid read in
+#   finalizePythonInterpreter from _dl_fini) intermittently corrupts the heap.
+#
+# The fix: register the library's own exported finalizePythonInterpreter *function pointer*
+# with libc's __cxa_atexit (no Python code runs at exit, so it is safe after the host has
+# finalised Python), and register it again whenever modules were imported since, so that it
+# is always registered after every competing handler and therefore runs before all of them
+# and before ~shared_ptr: Py_Finalize then runs while every library is intact (a C host
+# exits like a Python process), and the later destructor and onLibraryUnload see an empty
+# shared_ptr and do nothing.  finalizePythonInterpreter is idempotent while the shared_ptr is
+# alive (the second call resets an empty pointer), which all our registrations are, so
+# several registrations cannot finalise twice.  The library is pinned (RTLD_NODELETE) so the
+# registered pointer stays valid until exit.  When: at every fmi2Instantiate (a new
+# extraction of an FMU is a new library with its own state) and at the end of every FMI
+# call that imported modules (len(sys.modules) changed: one comparison per call otherwise).
+# The libraries are found in /proc/self/maps, not with dl_iterate_phdr: its callback would
+# run Python under the loader's lock, and a thread importing an extension module (it holds
+# the GIL, then waits for that lock in dlopen) deadlocked a host with one thread per instance
+# (gdb).  Limits: handlers registered after the last FMI call that imported something (e.g.
+# a lazily initialised C++ function-local static) still run before Py_Finalize (none seen
+# with this FMU: gdb shows no __cxa_atexit after the first doStep); a host calling exit()
+# from inside an FMI call (holding the GIL) would hang in Py_Finalize, as it did before.
 
-_exit_hook_installed = False
+_exit_hook_installed = False  # True once a finalizer has been registered with libc
 _exit_hook_lock = threading.Lock()
+_exit_hook_modules = -1  # len(sys.modules) at the last registration
+_exit_hook_pinned: Dict[str, Any] = {}  # library path -> (CDLL, number of registrations)
+_EXIT_HOOK_MAX_REGISTRATIONS = 256  # per library; glibc stores 32 handlers per 1 kB block
 
 
 class _DlPhdrInfo(ctypes.Structure):
@@ -62,13 +95,10 @@ def _loaded_objects() -> list:
     return names
 
 
-def loaded_pythonfmu_libraries() -> list:
-    """Paths of loaded FMU binaries that are pythonfmu export libraries."""
-    if not sys.platform.startswith("linux"):
-        return []
+def _pythonfmu_libraries(names) -> list:
     found = []
     marker = os.sep + "binaries" + os.sep
-    for name in _loaded_objects():
+    for name in names:
         if marker not in name or not name.endswith(".so") or name in found:
             continue
         try:
@@ -80,11 +110,40 @@ def loaded_pythonfmu_libraries() -> list:
     return found
 
 
-def finalize_pythonfmu_libraries() -> list:
-    """Call ``finalizePythonInterpreter()`` of every loaded pythonfmu library.
+def loaded_pythonfmu_libraries() -> list:
+    """Paths of loaded FMU binaries that are pythonfmu export libraries.
 
-    Only safe at process exit (it drops pythonfmu's interpreter state); it does not
-    finalize Python when the host owns the interpreter.  Returns the library paths.
+    Also finds libraries whose folder the host has deleted.  Runs a Python callback under
+    the dynamic loader's lock: a thread importing an extension module meanwhile (it holds
+    the GIL and waits for that lock) deadlocks the process, so never call this while
+    other threads may run Python (the exit hook uses :func:`_mapped_pythonfmu_libraries`).
+    """
+    if not sys.platform.startswith("linux"):
+        return []
+    return _pythonfmu_libraries(_loaded_objects())
+
+
+def _mapped_pythonfmu_libraries() -> list:
+    """Like :func:`loaded_pythonfmu_libraries`, from /proc/self/maps: no loader lock held
+    while Python runs, but a library whose file was deleted is not found (dlopen with
+    RTLD_NOLOAD matches a loaded object by path, else by device and inode of the file)."""
+    names = []
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                fields = line.rstrip("\n").split(maxsplit=5)
+                if len(fields) == 6 and fields[5].endswith(".so") and fields[5] not in names:
+                    names.append(fields[5])
+    except OSError:
+        return []
+    return _pythonfmu_libraries(names)
+
+
+def finalize_pythonfmu_libraries() -> list:
+    """Call ``finalizePythonInterpreter()`` of every loaded pythonfmu library now.
+
+    For a host about to exit (in a C host this finalises Python: no FMU call may follow);
+    the exit hook does the same by itself.  Returns the library paths.
     """
     done = []
     for name in loaded_pythonfmu_libraries():
@@ -96,31 +155,59 @@ def finalize_pythonfmu_libraries() -> list:
     return done
 
 
-def _exit_hook() -> None:
-    # In a non-Python host, pythonfmu's own worker thread runs Py_Finalize from inside
-    # finalizePythonInterpreter(); re-entering it from there would join the thread from
-    # itself.  Py_Finalize of a Python host always runs on the main thread (tid == pid).
-    if threading.get_native_id() != os.getpid():
-        return
-    try:
-        finalize_pythonfmu_libraries()
-    except Exception:  # never turn a clean exit into a failing one
-        pass
+def _register_finalizers(all_libraries: bool) -> int:
+    """Register finalizePythonInterpreter of the loaded pythonfmu libraries with libc: all
+    of them, or (all_libraries False) those not registered yet."""
+    libc = ctypes.CDLL(None)
+    cxa_atexit = libc.__cxa_atexit  # atexit() itself is not exported by glibc
+    cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    cxa_atexit.restype = ctypes.c_int
+    registered = 0
+    for name in _mapped_pythonfmu_libraries():
+        lib, count = _exit_hook_pinned.get(name, (None, 0))
+        if lib is None:
+            # Pinned: dlclose can never unload it, so the pointer is valid at exit.
+            lib = ctypes.CDLL(name, mode=os.RTLD_NOLOAD | os.RTLD_NOW | os.RTLD_NODELETE)
+        elif not all_libraries or count >= _EXIT_HOOK_MAX_REGISTRATIONS:
+            continue
+        address = ctypes.cast(lib.finalizePythonInterpreter, ctypes.c_void_p).value
+        # void (*)(void) called as void (*)(void *): the argument is ignored on every ABI
+        # glibc supports.  dso_handle NULL: run at exit only.
+        if cxa_atexit(address, None, None) == 0:
+            _exit_hook_pinned[name] = (lib, count + 1)
+            registered += 1
+    return registered
 
 
-def install_exit_workaround() -> bool:
-    """Register the atexit hook once per process; returns True if it is active.
+def install_exit_workaround(new_library: bool = False) -> bool:
+    """Register the exit hook: again for every library if modules were imported since the
+    last time, and for libraries loaded since if ``new_library`` (fmi2Instantiate).
 
-    Set ``CONEFMU_NO_EXIT_WORKAROUND=1`` to disable it (used to measure the crash).
+    Cheap when there is nothing to do (one len()); :class:`FmiSlave` calls it at the end of
+    every FMI call.  Returns True if a finalizer is registered.  Set
+    ``CONEFMU_NO_EXIT_WORKAROUND=1`` to disable it (used to measure the crash).
     """
-    global _exit_hook_installed
-    if os.environ.get("CONEFMU_NO_EXIT_WORKAROUND", "") not in ("", "0"):
-        return False
-    if not sys.platform.startswith("linux"):
+    global _exit_hook_installed, _exit_hook_modules
+    if len(sys.modules) == _exit_hook_modules and not new_library:
+        return _exit_hook_installed
+    if os.environ.get("CONEFMU_NO_EXIT_WORKAROUND", "") not in ("", "0") or not (
+        sys.platform.startswith("linux")
+    ):
+        _exit_hook_modules = len(sys.modules)
         return False
     with _exit_hook_lock:
-        if not _exit_hook_installed:
-            atexit.register(_exit_hook)
-            _exit_hook_installed = True
-    return True
+        modules = len(sys.modules)
+        try:
+            if _register_finalizers(all_libraries=modules != _exit_hook_modules):
+                _exit_hook_installed = True
+        except (OSError, AttributeError, ValueError):  # never fail an FMI call for it
+            pass
+        # Set only now: an import by another thread meanwhile triggers one more round.
+        _exit_hook_modules = modules
+    return _exit_hook_installed
 
+
+def refresh_exit_hook() -> None:
+    """The check at the end of every FMI call: register again if modules were imported."""
+    if len(sys.modules) != _exit_hook_modules:
+        install_exit_workaround()

@@ -9,14 +9,18 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
+import sys
 import traceback
 from typing import Callable, Optional
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Boolean, Integer, Real, String
 
+from . import exit_hook
 from . import state as _state
+from .hosts import host_ends_process_on_init_error
 from .threads import keep_thread_state as _keep_thread_state
+from .warn import calling as _calling
 
 __all__ = ["SlaveError", "StepDiscard", "GuardMixin", "ENTRY_POINTS", "INSTANTIATED",
            "INITIALIZATION_MODE", "STEP_COMPLETE", "TERMINATED"]
@@ -104,11 +108,17 @@ class GuardMixin:
         self._failures += 1
 
     def _guard(self, phase: str, fn: Callable, *args):
+        outer = getattr(_calling, "slave", None)  # a guarded call from inside an FMI call
+        _calling.slave = self  # warnings raised meanwhile go to this slave's log (warn.py)
         try:
             return fn(*args)
         except BaseException as exc:
             self._fail(phase, exc)
             raise
+        finally:
+            _calling.slave = outer
+            if len(sys.modules) != exit_hook._exit_hook_modules:  # this call imported
+                exit_hook.install_exit_workaround()
 
     # ---- the FMI 2.0 state machine (pythonfmu's C++ side has none) --------------------
 
@@ -183,17 +193,27 @@ class GuardMixin:
             "fmi2ExitInitializationMode",
             INITIALIZATION_MODE,
         )
+        outer = getattr(_calling, "slave", None)
+        _calling.slave = self
         try:
             self.validate_parameters()
             self.on_exit_initialization()
         except BaseException as exc:
-            if self.init_error_policy != "defer" or not isinstance(exc, Exception):
+            policy = self.init_error_policy
+            if policy == "auto":
+                policy = "defer" if host_ends_process_on_init_error() else "fatal"
+            if policy != "defer" or not isinstance(exc, Exception):
                 self._fail("exit_initialization_mode", exc)
                 raise
             self._init_error = f"initialization failed: {exc}"
             self.log(
-                f"exit_initialization_mode failed (deferred to do_step): {exc}", Fmi2Status.error
+                f"exit_initialization_mode failed (deferred to do_step: this host would end "
+                f"the process): {exc}",
+                Fmi2Status.error,
             )
+        finally:
+            _calling.slave = outer
+            exit_hook.refresh_exit_hook()  # the table build imports scipy.optimize/integrate
         self._fmi_phase = STEP_COMPLETE
 
     def do_step(self, current_time: float, step_size: float) -> bool:
@@ -207,8 +227,14 @@ class GuardMixin:
                 STEP_COMPLETE,
             )
         if self._init_error is not None:
-            self.log(f"do_step discarded: {self._init_error}", Fmi2Status.discard)
+            # Status error, not discard: libcosim shows discard messages at debug level only.
+            self.log(
+                f"do_step(t={current_time!r}, dt={step_size!r}) discarded: {self._init_error}",
+                Fmi2Status.error,
+            )
             return False
+        outer = getattr(_calling, "slave", None)
+        _calling.slave = self
         try:
             ok = self.step(current_time, step_size)
             if ok is not None and not ok:
@@ -217,15 +243,22 @@ class GuardMixin:
                 self._check_outputs_finite()
             return True
         except (StepDiscard, *self.discard_exceptions) as exc:
+            # Status warning (libcosim prints discard-status messages at debug level only,
+            # warnings at its default level); the category still says what it is.
             self.log(
                 f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
                 f"{type(exc).__name__}: {exc}",
-                Fmi2Status.discard,
+                Fmi2Status.warning,
+                "logStatusDiscard",
             )
             return False
         except BaseException as exc:
             self._fail(f"do_step(t={current_time!r}, dt={step_size!r})", exc)
             raise
+        finally:
+            _calling.slave = outer
+            if len(sys.modules) != exit_hook._exit_hook_modules:
+                exit_hook.install_exit_workaround()
 
     def _check_outputs_finite(self):
         for var in self.vars.values():

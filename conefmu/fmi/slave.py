@@ -14,6 +14,7 @@ from pythonfmu import Fmi2Slave
 from .exit_hook import install_exit_workaround
 from .guard import ENTRY_POINTS, INSTANTIATED, GuardMixin, StepDiscard
 from .variables import VariablesMixin
+from .warn import route_warnings_to_fmi_logger
 from .xml import XmlMixin
 
 __all__ = ["FmiSlave"]
@@ -29,9 +30,12 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
     ``discard_exceptions``   exception types from :meth:`step` mapped to fmi2Discard
     ``check_finite_outputs`` treat non-finite Real outputs after a step as a discard
     ``init_error_policy``    "fatal" (default): a failed initialization returns fmi2Fatal.
-                             "defer": log it, return fmi2OK, and discard every step --
-                             for masters that cannot survive a failed initialization
+                             "defer": log it (status error), return fmi2OK, and discard
+                             every step, logging the cause again (status error) -- for
+                             masters that cannot survive a failed initialization
                              (libcosim calls std::terminate, killing the host process).
+                             "auto": "defer" where hosts.host_ends_process_on_init_error
+                             says so (libcosim), else "fatal".
 
     Hooks: :meth:`on_setup_experiment`, :meth:`on_enter_initialization`,
     :meth:`validate_parameters`, :meth:`on_exit_initialization`, :meth:`step`,
@@ -88,9 +92,11 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         # at once with publish(). One list for the instance's life: the getters hold it.
         self.output_values: list = []
         self._fmi_fast: Optional[tuple] = None  # (number of variables, {type: {vr: getter}})
-        # The instance also exists at build time (pythonfmu instantiates it to write the
-        # XML); registering the hook there is harmless.
-        install_exit_workaround()
+        # fmi2Instantiate: a newly loaded library (a new extraction of an FMU has its own
+        # interpreter state) gets its exit hook.  The instance also exists at build time
+        # (pythonfmu instantiates it to write the XML), where no library is loaded.
+        install_exit_workaround(new_library=True)
+        route_warnings_to_fmi_logger()
 
     # ---- variable declaration --------------------------------------------------------
 

@@ -47,8 +47,13 @@ class ConeFMUBase(FmiSlave):
                    "normal-mode method): wetted radius, modal amplitudes, force, strains")
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=0.04, step_size=1e-4)
     discard_exceptions = (StepDiscard, ArithmeticError, MotionError)
-    # _publish checks its arrays at once; the generic check calls all 45 getters per step.
+    # _publish checks its arrays at once; the generic check calls all 49 getters per step.
     check_finite_outputs = False
+    # A bad parameter fails fmi2ExitInitializationMode (fmi2Fatal, the cause logged with
+    # status error), except in libcosim, which would end the process (std::terminate): there
+    # initialisation returns OK and doStep discards, the cause logged with status error both
+    # times (README, "Errors").
+    init_error_policy = "auto"
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
