@@ -7,14 +7,20 @@ FmiSlave instead (see the package docstring for the traps this works around).
 from __future__ import annotations
 
 import ctypes
+import functools
 import math
+import sys
 import traceback
 from typing import Callable, Optional
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Real
+from pythonfmu.variables import Boolean, Integer, Real, String
 
+from . import exit_hook
 from . import state as _state
+from .hosts import host_ends_process_on_init_error
+from .threads import keep_thread_state as _keep_thread_state
+from .warn import calling as _calling
 
 __all__ = ["SlaveError", "StepDiscard", "GuardMixin", "ENTRY_POINTS", "INSTANTIATED",
            "INITIALIZATION_MODE", "STEP_COMPLETE", "TERMINATED"]
@@ -102,11 +108,17 @@ class GuardMixin:
         self._failures += 1
 
     def _guard(self, phase: str, fn: Callable, *args):
+        outer = getattr(_calling, "slave", None)  # a guarded call from inside an FMI call
+        _calling.slave = self  # warnings raised meanwhile go to this slave's log (warn.py)
         try:
             return fn(*args)
         except BaseException as exc:
             self._fail(phase, exc)
             raise
+        finally:
+            _calling.slave = outer
+            if len(sys.modules) != exit_hook._exit_hook_modules:  # this call imported
+                exit_hook.install_exit_workaround()
 
     # ---- the FMI 2.0 state machine (pythonfmu's C++ side has none) --------------------
 
@@ -152,7 +164,11 @@ class GuardMixin:
 
     # ---- pythonfmu entry points (do not override) ------------------------------------
 
+    # Every entry point first keeps the calling thread's Python thread state (threads.py).
+
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        _keep_thread_state()
+
         def setup():
             self._require_phase("fmi2SetupExperiment", INSTANTIATED)
             self.on_setup_experiment(start_time, stop_time, tolerance)
@@ -160,6 +176,8 @@ class GuardMixin:
         self._guard("setup_experiment", setup)
 
     def enter_initialization_mode(self):
+        _keep_thread_state()
+
         def enter():
             self._require_phase("fmi2EnterInitializationMode", INSTANTIATED)
             self.on_enter_initialization()
@@ -168,27 +186,39 @@ class GuardMixin:
         self._guard("enter_initialization_mode", enter)
 
     def exit_initialization_mode(self):
+        _keep_thread_state()
         self._guard(
             "exit_initialization_mode",
             self._require_phase,
             "fmi2ExitInitializationMode",
             INITIALIZATION_MODE,
         )
+        outer = getattr(_calling, "slave", None)
+        _calling.slave = self
         try:
             self.validate_parameters()
             self.on_exit_initialization()
         except BaseException as exc:
-            if self.init_error_policy != "defer" or not isinstance(exc, Exception):
+            policy = self.init_error_policy
+            if policy == "auto":
+                policy = "defer" if host_ends_process_on_init_error() else "fatal"
+            if policy != "defer" or not isinstance(exc, Exception):
                 self._fail("exit_initialization_mode", exc)
                 raise
             self._init_error = f"initialization failed: {exc}"
             self.log(
-                f"exit_initialization_mode failed (deferred to do_step): {exc}", Fmi2Status.error
+                f"exit_initialization_mode failed (deferred to do_step: this host would end "
+                f"the process): {exc}",
+                Fmi2Status.error,
             )
+        finally:
+            _calling.slave = outer
+            exit_hook.refresh_exit_hook()  # the table build imports scipy.optimize/integrate
         self._fmi_phase = STEP_COMPLETE
 
     def do_step(self, current_time: float, step_size: float) -> bool:
         # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
+        _keep_thread_state()
         if self._fmi_phase != STEP_COMPLETE:
             self._guard(
                 f"do_step(t={current_time!r}, dt={step_size!r})",
@@ -197,8 +227,14 @@ class GuardMixin:
                 STEP_COMPLETE,
             )
         if self._init_error is not None:
-            self.log(f"do_step discarded: {self._init_error}", Fmi2Status.discard)
+            # Status error, not discard: libcosim shows discard messages at debug level only.
+            self.log(
+                f"do_step(t={current_time!r}, dt={step_size!r}) discarded: {self._init_error}",
+                Fmi2Status.error,
+            )
             return False
+        outer = getattr(_calling, "slave", None)
+        _calling.slave = self
         try:
             ok = self.step(current_time, step_size)
             if ok is not None and not ok:
@@ -207,15 +243,22 @@ class GuardMixin:
                 self._check_outputs_finite()
             return True
         except (StepDiscard, *self.discard_exceptions) as exc:
+            # Status warning (libcosim prints discard-status messages at debug level only,
+            # warnings at its default level); the category still says what it is.
             self.log(
                 f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
                 f"{type(exc).__name__}: {exc}",
-                Fmi2Status.discard,
+                Fmi2Status.warning,
+                "logStatusDiscard",
             )
             return False
         except BaseException as exc:
             self._fail(f"do_step(t={current_time!r}, dt={step_size!r})", exc)
             raise
+        finally:
+            _calling.slave = outer
+            if len(sys.modules) != exit_hook._exit_hook_modules:
+                exit_hook.install_exit_workaround()
 
     def _check_outputs_finite(self):
         for var in self.vars.values():
@@ -225,22 +268,60 @@ class GuardMixin:
                     raise StepDiscard(f"output '{var.name}' is {value!r}")
 
     def terminate(self):
+        _keep_thread_state()
         self._guard("terminate", self.on_terminate)
         self._fmi_phase = TERMINATED
 
+    # The getters: one lookup and one call per value reference, from a table built once
+    # ({vr: getter} per type; slot outputs read output_values through a C-level partial).
+    # pythonfmu's own loop does a dict lookup, an isinstance and a Python lambda per
+    # variable: 19 us for ConeFMU's 58 Reals, which libcosim's last-value observer reads
+    # after every step; this costs ~6 us.  Anything unusual (an unknown or negative value
+    # reference, one of another type, a getter that raises) goes through pythonfmu's loop
+    # again, which gives its exact error and the guard's log.
+
+    def _fast_getters(self, var_cls) -> dict:
+        fast = self._fmi_fast
+        if fast is None or fast[0] != len(self.vars):
+            fast = self._fmi_fast = (len(self.vars), {})
+        table = fast[1].get(var_cls)
+        if table is None:
+            convert = {Real: float, Integer: int, Boolean: bool, String: str}[var_cls]
+            table = fast[1][var_cls] = {}
+            for vr, var in self.vars.items():
+                if type(var) is not var_cls:
+                    continue
+                getter = var.getter
+                if var_cls is Real and isinstance(getter, functools.partial) and \
+                        getattr(getter.func, "__self__", None) is self.output_values:
+                    table[vr] = getter                       # a slot: already a float
+                else:
+                    table[vr] = lambda g=getter, c=convert: c(g())
+        return table
+
+    def _get(self, phase: str, var_cls, slow, vrs):
+        _keep_thread_state()
+        try:
+            getters = self._fast_getters(var_cls)
+            return [getters[vr]() for vr in vrs]
+        except Exception:
+            return self._guard(phase, slow, vrs)
+
     def get_real(self, vrs):
-        return self._guard("get_real", super().get_real, vrs)
+        return self._get("get_real", Real, super().get_real, vrs)
 
     def get_integer(self, vrs):
-        return self._guard("get_integer", super().get_integer, vrs)
+        return self._get("get_integer", Integer, super().get_integer, vrs)
 
     def get_boolean(self, vrs):
-        return self._guard("get_boolean", super().get_boolean, vrs)
+        return self._get("get_boolean", Boolean, super().get_boolean, vrs)
 
     def get_string(self, vrs):
-        return self._guard("get_string", super().get_string, vrs)
+        return self._get("get_string", String, super().get_string, vrs)
 
     def _set(self, phase: str, fmi_name: str, setter, vrs, values):
+        _keep_thread_state()
+
         def set_values():
             self._check_settable(fmi_name, vrs)
             return setter(vrs, values)
@@ -259,37 +340,67 @@ class GuardMixin:
     def set_string(self, vrs, values):
         return self._set("set_string", "fmi2SetString", super().set_string, vrs, values)
 
-    # The FMU state handed to the C++ side is an immutable bytes snapshot: pickling at
-    # get time is the deep copy we need anyway (numpy arrays keep changing in place), and
-    # it makes (de)serialization trivial.  The two static methods are called on the
-    # class, where no instance is available to guard, so they never raise: invalid data
-    # is rejected by _set_fmu_state, which can report it.
+    # The FMU state handed to the C++ side is an immutable bytes snapshot in the format of
+    # state.py (CONEFMU-STATE-2, data only): writing it at get time is the deep copy we need
+    # anyway (numpy arrays keep changing in place), and it makes (de)serialization trivial.
+    # The two static methods are called on the class, where no instance is available to
+    # guard, so they never raise: every check is done by _set_fmu_state, which can report
+    # it. The host sees fmi2Fatal for a state it refuses (pythonfmu maps every Python
+    # exception to fmi2Fatal; there is no path to fmi2Error), with the reason in the log.
+
+    def _state_meta(self) -> dict:
+        """Who wrote a state: class, FMI phase and a fingerprint of the variables (names,
+        types, causalities in value-reference order), which tells builds apart whose class
+        names agree (ConeFMU with N_max = 8 and 20)."""
+        import hashlib
+
+        text = "\n".join(
+            f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
+            for vr, var in self.vars.items()
+        )
+        return {
+            "class": type(self).__qualname__,
+            "phase": self._fmi_phase,
+            "variables": hashlib.sha256(text.encode()).hexdigest()[:32],
+        }
 
     def _get_fmu_state(self):
+        _keep_thread_state()
+
         def snapshot():
-            payload = {
-                "class": type(self).__qualname__,
-                "phase": self._fmi_phase,
-                "state": self.get_full_state(),
-            }
-            return _state.encode(payload)
+            try:
+                return _state.dumps(self._state_meta(), self.get_full_state())
+            except TypeError as exc:
+                raise SlaveError(f"the state of this slave cannot be saved: {exc}") from None
 
         return self._guard("get_fmu_state", snapshot)
 
     def _set_fmu_state(self, state):
+        _keep_thread_state()
+
         def restore():
             try:
-                payload = _state.decode(state)
-            except ValueError as exc:
-                raise SlaveError(str(exc)) from None
-            if payload.get("class") != type(self).__qualname__:
-                owner, mine = payload.get("class"), type(self).__qualname__
-                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine!r}")
-            self.set_full_state(payload["state"])
+                meta, tree = _state.loads(state)
+            except _state.StateError as exc:
+                raise SlaveError(f"not an FMU state of this FMU: {exc}") from None
+            mine = self._state_meta()
+            if meta.get("class") != mine["class"]:
+                owner = meta.get("class")
+                raise SlaveError(f"FMU state belongs to {owner!r}, not {mine['class']!r}")
+            if meta.get("variables") != mine["variables"]:
+                raise SlaveError(
+                    "FMU state belongs to another build of this FMU (its variables differ)"
+                )
+            phase = meta.get("phase")
+            if phase not in _PHASES:
+                raise SlaveError(f"FMU state: unknown FMI state {phase!r}")
+            try:
+                self.set_full_state(tree)
+            except (TypeError, ValueError, KeyError, IndexError, ArithmeticError) as exc:
+                raise SlaveError(f"FMU state refused: {exc}") from None
             # The FMU state includes the FMI state it was taken in (e.g. stepComplete
             # restored after fmi2Terminate allows doStep again).
-            if payload.get("phase") in _PHASES:
-                self._fmi_phase = payload["phase"]
+            self._fmi_phase = phase
 
         self._guard("set_fmu_state", restore)
 
