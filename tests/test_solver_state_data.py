@@ -29,12 +29,14 @@ def _speed(t):
 
 
 MOTIONS = {"constant": (lambda: None, None), "free_drop": (lambda: model.FreeDrop(MASS), None),
-           "input": (InputSpeed, _speed)}
+           "input": (InputSpeed, _speed), "input_above": (InputSpeed, _speed)}
+Z0 = {"input_above": 8e-3}      # contact in the second interval: gs = its slope, not 0
 
 
 def _solver(method, motion, **options):
     make, _ = MOTIONS[motion]
-    return model.Solver(CONE, n_modes=8, method=method, motion=make(), **options)
+    return model.Solver(CONE, n_modes=8, method=method, motion=make(), z0=Z0.get(motion, 0.0),
+                        **options)
 
 
 def _advance(solver, motion, i):
@@ -51,7 +53,8 @@ def _same(x, y):
 
 CASES = [("radau13", "constant", False), ("radau13", "constant", True),
          ("radau", "constant", False), ("paper-rk4", "constant", False),
-         ("radau13", "free_drop", False), ("radau13", "input", False)]
+         ("radau13", "free_drop", False), ("radau13", "input", False),
+         ("radau13", "input_above", False)]
 
 
 @pytest.mark.parametrize("k", [8, 30], ids=["impact", "penetration"])

@@ -350,13 +350,14 @@ class BoundMotion:
         """`state` (plain data from a file, see Solver.set_state_data) checked to be one that
         get_state gives for this motion: {} unless the speed is an input; for an input, the
         breaks (a list of finite times increasing from 0), the (pieces, 4) coefficients, the
-        last input (t, v) or None and the contact t_contact, v_contact (each None or finite,
-        v_contact only with t_contact). TypeError or ValueError naming the field otherwise."""
+        last input (t, v) or None, the contact t_contact, v_contact (each None or finite,
+        v_contact only with t_contact) and the frame's acceleration there, gs (finite).
+        TypeError or ValueError naming the field otherwise."""
         if not self.is_input:
             statedata.fields("motion state", state, ())
             return {}
         d = statedata.fields("motion state", state, ("breaks", "coef", "last_input",
-                                                     "t_contact", "v_contact"))
+                                                     "t_contact", "v_contact", "gs"))
         breaks = d["breaks"]
         if not (isinstance(breaks, list) and breaks and breaks[0] == 0.0):
             raise ValueError("motion state: breaks must be a list of times starting at 0")
@@ -375,8 +376,9 @@ class BoundMotion:
         v_c = statedata.optional_real("motion state v_contact", d["v_contact"])
         if v_c is not None and t_c is None:
             raise ValueError("motion state: a contact speed without a contact time")
+        gs = statedata.real("motion state gs", d["gs"])
         return {"breaks": breaks, "coef": coef, "last_input": last, "t_contact": t_c,
-                "v_contact": v_c}
+                "v_contact": v_c, "gs": gs}
 
     def set_state(self, state: dict) -> None:
         if not state:
