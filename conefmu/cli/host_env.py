@@ -6,8 +6,9 @@ libcosimc) loads the FMU's binary, which pythonfmu does not link against libpyth
 library must be preloaded (``LD_PRELOAD``), and of the minor version numpy's and scipy's
 extension modules were built for.  The interpreter it starts is the base installation's,
 not the virtual environment's (``sys.prefix`` is the base install; a venv is only found
-from a ``python`` executable), so the environment's site-packages must be on
-``PYTHONPATH``.  ``PYTHONHOME`` must not point at the venv (the host aborts at start: the
+from a ``python`` executable: the embedded interpreter looks for ``python3`` on ``PATH``, so
+only where the venv is activated does it find the venv by itself), so the environment's
+site-packages must be on ``PYTHONPATH``.  ``PYTHONHOME`` must not point at the venv (the host aborts at start: the
 venv has no standard library).
 
     conefmu host-env            # prints export lines for a POSIX shell
