@@ -107,13 +107,16 @@ def run_pool(grid, workers: int, tmp: Path, repeat: int):
 def run_dask(grid, workers: int, tmp: Path, repeat: int):
     from dask.distributed import Client
 
-    from model.analysis.cluster import dask_executor, local_cluster
+    from model.analysis.cluster import DaskExecutor, dask_executor, local_cluster
     t0 = time.perf_counter()
     with local_cluster(workers) as cluster, Client(cluster) as client:
         executor = dask_executor(client, grid)
         start = time.perf_counter() - t0
         pids = list(client.run(os.getpid).values()) + list(client.run(os.getppid).values())
-        return {"start": start, **_sweeps(grid, executor, pids, tmp, "dask", repeat)}
+        # one scene per Dask task first (the executor before batches), then the batches
+        one = _sweeps(grid, DaskExecutor(client, batch=1), pids, tmp, "dask1", repeat)
+        return {"start": start, "one_per_task": one,
+                **_sweeps(grid, executor, pids, tmp, "dask", repeat)}
 
 
 def baseline(grid, repeat: int):
@@ -177,6 +180,11 @@ def main(argv=None) -> int:
               f"{n / r['wall']:.1f} scenes/s; CPU: this process {r['parent_cpu']:.3f} s, "
               f"workers {r['worker_cpu']:.3f} s of which design_row {r['row_cpu']:.3f} s; "
               f"rows equal to in-process: {_same(r['rows'], base['rows'])}")
+        if "one_per_task" in r:
+            o = r["one_per_task"]
+            print(f"  the same, one scene per Dask task: {o['wall']:.3f} s wall = "
+                  f"{n / o['wall']:.1f} scenes/s; CPU: this process {o['parent_cpu']:.3f} s, "
+                  f"workers {o['worker_cpu']:.3f} s of which design_row {o['row_cpu']:.3f} s")
     load1 = os.getloadavg()
     rate = {k: n / r["wall"] for k, r in runs.items()}
 
@@ -189,6 +197,8 @@ def main(argv=None) -> int:
         "rate_1": rate["1"], "rate_2": rate["2"], "rate_dask": rate.get("dask"),
         "speedup_2_vs_1": rate["2"] / rate["1"],
         "dask_vs_local": rate["dask"] / rate["2"] if "dask" in rate else None,
+        "dask_one_per_task_vs_local": n / runs["dask"]["one_per_task"]["wall"] / rate["2"]
+        if "dask" in runs else None,
         "machinery_overhead": machinery(runs["1"]),
         "machinery_overhead_2": machinery(runs["2"]),
         "machinery_overhead_dask": machinery(runs["dask"]) if "dask" in runs else None,

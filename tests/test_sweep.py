@@ -99,13 +99,13 @@ def test_registered():
 
 
 def test_local_pool_and_dask_cluster_give_identical_rows(local_run, tmp_path):
-    """The same 40 scenes on a real dask.distributed.LocalCluster(n_workers=2,
+    """The same 40 scenes on a real dask.distributed.LocalCluster(n_workers=2, 3 per task,
     processes=True) give the same rows, to the last digit, as on the local pool; on both,
     each worker process made its tables once, at its warm-up, and no scene made one (the
     workers' log carries the tables' own lru_cache miss counts)."""
     pytest.importorskip("dask.distributed")
     out = tmp_path / "dask.csv"
-    assert main(["sweep", *GRID, "--dask-local", "2", "--out", str(out),
+    assert main(["sweep", *GRID, "--dask-local", "2", "--batch", "3", "--out", str(out),
                  "--log", str(tmp_path / "log.jsonl"), "--no-progress"]) == 0
     local, dask = _table(local_run / "sweep.csv"), _table(out)
     assert len(local) == N_GRID and [r["status"] for r in local] == ["ok"] * N_GRID
@@ -190,13 +190,14 @@ def test_breakdown_and_bad_scene_are_failed_rows_and_the_sweep_goes_on(tmp_path)
     assert ok["breakdown_a [m]"] == "" and [r["index"] for r in rows] == ["0", "1", "2", "3"]
 
 
-@pytest.mark.parametrize("engine", ["local", "dask"])
+@pytest.mark.parametrize("engine", ["local", "dask", "dask-batches"])
 def test_a_dying_worker_loses_only_its_scene(engine, tmp_path):
     """A scene that kills its worker process (SIGKILL) is one failed row naming the cause;
     the worker is replaced (the pool's own, Dask's nanny) and the other scenes are computed.
     (Dask retries such a scene on other workers allowed-failures times, 3 by default; 0 here
     to keep the test short, with no task queued beyond a worker's thread, which would count
-    a failure too: by default Dask retries those elsewhere.)"""
+    a failure too: by default Dask retries those elsewhere.) In batches of 3 scenes per Dask
+    task, the killer's batch-mates are run again one per task and succeed."""
     sys.path.insert(0, str(ROOT / "tests"))
     from support.sweep_runs import KILLER_V, row_or_die
     scenes = [DesignScene(V=v, n_modes_max=6, n_times=41) for v in (4.0, 8.0, KILLER_V,
@@ -213,7 +214,8 @@ def test_a_dying_worker_loses_only_its_scene(engine, tmp_path):
         with dask.config.set({"distributed.scheduler.allowed-failures": 0,
                               "distributed.scheduler.worker-saturation": 1.0}), \
                 local_cluster(2) as cluster, Client(cluster) as client:
-            rows = design_sweep(scenes, executor=dask_executor(client, scenes),
+            batch = 3 if engine == "dask-batches" else 1
+            rows = design_sweep(scenes, executor=dask_executor(client, scenes, batch=batch),
                                 run=row_or_die, journal=journal)
         cause = ("KilledWorker", "died")
     assert [r["V"] for r in rows] == [s.V for s in scenes]

@@ -114,6 +114,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                          "(pip install 'conefmu[dask]')")
     ex.add_argument("--scheduler", metavar="ADDRESS",
                     help="the Dask scheduler of a running cluster, e.g. tcp://HOST:8786")
+    where.add_argument("--batch", type=positive_int, metavar="N",
+                       help="scenes per Dask task (default: scenes / (16 x workers), at "
+                            "most 32; a task costs the scheduler milliseconds)")
     out = parser.add_argument_group("output")
     out.add_argument("--out", default="out/sweep.csv", metavar="FILE",
                      help="the table: CSV, or Parquet if FILE ends in .parquet (needs "
@@ -346,7 +349,7 @@ def _executor(args, scenes):
             except (OSError, TimeoutError, ValueError) as exc:
                 raise CliError(f"--scheduler: cannot connect to {args.scheduler}: "
                                f"{exc}") from None
-        yield dask_executor(client, scenes, log=args.log)
+        yield dask_executor(client, scenes, log=args.log, batch=args.batch)
 
 
 def _where(args) -> str:

@@ -15,11 +15,13 @@ results gathered in batches take another 1-2 ms per task off (400 tasks of 10 ms
 one submit each, 2.8-4.0 s mapped, under load). The workers need conefmu
 installed (the same version: the table cache and the kernel are keyed by it).
 
-A worker that dies (its nanny restarts it) loses only its scene: Dask runs the scene again on
-another worker, up to `distributed.scheduler.allowed-failures` times (3 by default), then its
-future raises KilledWorker and design_sweep records the scene as failed with that cause. A
-scene queued on the dying worker behind it (worker-saturation 1.1 queues one per worker of
-one thread) counts a failure too and runs again elsewhere.
+Scenes go to Dask in batches, one task each (DaskExecutor says why). A worker that dies (its
+nanny restarts it) loses only its batch: Dask runs it again on another worker, up to
+`distributed.scheduler.allowed-failures` times (3 by default), then its future raises
+KilledWorker; the scenes of such a batch then run one per task, so that only a scene that
+kills every worker it runs on ends as failed, with that cause. A task queued on the dying
+worker behind it (worker-saturation 1.1 queues one per worker of one thread) counts a
+failure too and runs again elsewhere.
 Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (to hand freed memory back
 to the system), which also turns off glibc's adaptive mmap threshold: every array of a scene
 above 128 kB is then mapped and unmapped again, and the same 100 scenes took 4.5 s of CPU
@@ -61,12 +63,30 @@ class WarmUp(WorkerPlugin):
 
 class DaskExecutor:
     """What design_sweep needs of an executor, on Dask's own futures: submit_all(fn, argsets)
-    (client.map, pure=False: every scene a task of its own, computed when asked, not taken
-    from Dask's memory) and outcomes(futures), which yields (future, get) as they finish,
-    their results gathered in batches (distributed.as_completed with_results)."""
+    and outcomes(handles), which yields (handle, get) per scene as their tasks finish.
 
-    def __init__(self, client):
-        self.client = client
+    Scenes go to Dask `batch` at a time, one task per batch (pure=False: computed when
+    asked, not taken from Dask's memory), each scene's outcome kept apart in the batch's
+    result, so one failing scene fails only its own row. Batches, because a Dask task costs
+    milliseconds of scheduler and worker CPU, which on a 2-core machine compete with the
+    scenes themselves: 200 scenes of 30 ms on 2 workers ran at 0.65 of the local pool's rate
+    one task per scene (bench/bench_sweep.py). batch=None chooses ceil(n / (16 workers)),
+    at most 32: some 16 tasks per worker keep the load balanced and the progress fine.
+    A batch whose worker dies is run again scene by scene (outcomes): a scene that kills its
+    workers fails its own row only."""
+
+    def __init__(self, client, batch: int | None = None):
+        if batch is not None and (isinstance(batch, bool) or not isinstance(batch, int)
+                                  or batch < 1):
+            raise ValueError(f"batch must be an integer >= 1 (scenes per Dask task) or None, "
+                             f"got {batch!r}")
+        self.client, self.batch = client, batch
+
+    def _batch_size(self, n: int) -> int:
+        if self.batch is not None:
+            return self.batch
+        workers = max(1, len(self.client.scheduler_info().get("workers", {})))
+        return max(1, min(32, -(-n // (16 * workers))))
 
     def submit(self, fn, /, *args, **kwargs):
         return self.client.submit(fn, *args, pure=False, **kwargs)
@@ -75,21 +95,66 @@ class DaskExecutor:
         argsets = list(argsets)
         if not argsets:
             return []
-        return self.client.map(fn, *zip(*argsets, strict=True), pure=False)
+        size = self._batch_size(len(argsets))
+        chunks = [argsets[i:i + size] for i in range(0, len(argsets), size)]
+        tasks = self.client.map(_run_batch, [fn] * len(chunks), chunks, pure=False)
+        return [_Scene(task, k, fn, args) for task, chunk in zip(tasks, chunks, strict=True)
+                for k, args in enumerate(chunk)]
 
-    @staticmethod
-    def outcomes(futures):
-        for fut, res in distributed.as_completed(list(futures), with_results=True,
-                                                 raise_errors=False):
-            if fut.status == "error":
-                yield fut, functools.partial(_raise, res[1])
-            elif fut.status == "cancelled":
-                yield fut, functools.partial(_raise, CancelledError(fut.key))
-            else:
-                yield fut, functools.partial(_identity, res)
+    def outcomes(self, handles):
+        """(handle, get) per scene as the tasks finish. A batch of several scenes whose worker
+        died (KilledWorker: one of them may kill any worker it runs on) is run again one
+        scene per task, so only the scene that kills its workers fails."""
+        by_task = {}
+        for h in handles:
+            by_task.setdefault(h.task.key, []).append((h, h.index))
+        pending = distributed.as_completed([hs[0][0].task for hs in by_task.values()],
+                                           with_results=True, raise_errors=False)
+        for fut, res in pending:
+            members = by_task.pop(fut.key)
+            if fut.status == "error" and len(members) > 1 and \
+                    isinstance(res[1], distributed.KilledWorker):
+                for h, _ in members:
+                    task = self.client.submit(_run_batch, h.fn, [h.args], pure=False)
+                    h.task, h.index = task, 0
+                    by_task[task.key] = [(h, 0)]
+                    pending.add(task)
+                continue
+            for h, k in members:
+                if fut.status == "error":
+                    yield h, functools.partial(_raise, res[1])
+                elif fut.status == "cancelled":
+                    yield h, functools.partial(_raise, CancelledError(fut.key))
+                else:
+                    ok, value = res[k]
+                    yield h, functools.partial(_identity if ok else _raise, value)
 
     def shutdown(self, wait: bool = True, **_) -> None:
         """Nothing to do: the client and its cluster belong to the caller."""
+
+
+class _Scene:
+    """One scene of a batch: its task (a Dask future), its place in the task's batch, and
+    what it runs (to run it alone if its batch's worker dies)."""
+
+    __slots__ = ("task", "index", "fn", "args")
+
+    def __init__(self, task, index: int, fn, args):
+        self.task, self.index, self.fn, self.args = task, index, fn, args
+
+    def cancel(self) -> None:
+        self.task.cancel()
+
+
+def _run_batch(fn, argsets) -> list:
+    """What a Dask task runs: fn(*args) for each scene, (True, result) or (False, exception)."""
+    out = []
+    for args in argsets:
+        try:
+            out.append((True, fn(*args)))
+        except Exception as exc:                    # noqa: BLE001 - the scene's row says it
+            out.append((False, exc))
+    return out
 
 
 def _raise(exc):
@@ -110,8 +175,10 @@ def local_cluster(n_workers: int, **kwargs):
                                                            **kwargs})
 
 
-def dask_executor(client, scenes, log=None) -> DaskExecutor:
+def dask_executor(client, scenes, log=None, batch: int | None = None) -> DaskExecutor:
     """A DaskExecutor on `client` whose workers have warmed up for `scenes` (registering the
-    plugin waits for the current workers to finish their warm-up)."""
+    plugin waits for the current workers to finish their warm-up); `batch` scenes per Dask
+    task (None: chosen from the number of scenes and workers, see DaskExecutor)."""
+    executor = DaskExecutor(client, batch)
     client.register_plugin(WarmUp(warm_keys(scenes), log), name=PLUGIN_NAME)
-    return DaskExecutor(client)
+    return executor
