@@ -98,7 +98,10 @@ class States(Sequence):
     def join(parts: list, cone: Cone, gamma: float, moving: bool) -> "States":
         """The states of consecutive pieces (dicts of dimensionless arrays) as one."""
         keys = [k for k in parts[0] if k != "moving"]
-        d = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+        if len(parts) == 1:                 # one output time (an FMU step): nothing to join
+            d = {k: parts[0][k] for k in keys}
+        else:
+            d = {k: np.concatenate([p[k] for p in parts]) for k in keys}
         d["moving"] = True if moving else None
         return States(cone, gamma, d)
 
@@ -190,7 +193,7 @@ class Solver:
         t = check_real("t", t, "(a finite time >= 0 s)")
         if not (math.isfinite(t) and t >= 0):
             raise ValueError(f"t must be a finite time >= 0 s, got {t!r}")
-        return self.states(np.array([t]))[0]
+        return self._states(np.array([t]))[0]
 
     def sample(self, times) -> list:
         """Integrate through the sorted times [s] and return one Snapshot per time: `states`
@@ -207,7 +210,11 @@ class Solver:
         in chunks that bound the memory (the steps covering some time are kept until then).
         Every time is computed from its own values only, so how the caller groups the times
         into calls does not change the results."""
-        t = check_times(times)
+        return self._states(check_times(times))
+
+    def _states(self, t: np.ndarray) -> States:
+        """`states` of times already checked (advance_to checks its one time itself: an FMU
+        step's share of the array checks was 13 % of its CPU)."""
         if self.status == "failed":
             raise SolverError(f"the solver failed earlier: {self.message}")
         tau = t / self.cone.T_sc
