@@ -8,6 +8,7 @@ import math
 import sys
 
 from model import Cone
+from model.core.cone import INPUTS
 
 __all__ = ["CliError", "add_cone_arguments", "cone_from_args", "positive_int",
            "show_warning"]
@@ -17,17 +18,13 @@ class CliError(Exception):
     """A user error: reported as `conefmu <command>: error: ...` with exit status 2."""
 
 
-_CONE_OPTIONS = (
-    # (flag, Cone field, unit, help)
-    ("--h", "h", "m", "shell thickness"),
-    ("--beta-deg", "beta", "deg", "deadrise angle, 0 < beta <= 30"),
-    ("--V", "V", "m/s", "entry speed"),
-    ("--R", "R", "m", "length of the cone generator"),
-    ("--E", "E", "Pa", "Young's modulus of the shell"),
-    ("--rho-s", "rho_s", "kg/m^3", "density of the shell"),
-    ("--nu", "nu", "1", "Poisson ratio, 0 < nu < 0.5"),
-    ("--rho", "rho", "kg/m^3", "density of the liquid"),
-)
+# (flag, Cone field, unit, help) of each input of the cone (model.core.cone.INPUTS); beta
+# is given in degrees
+_CONE_OPTIONS = tuple(
+    ("--beta-deg", name, "deg", f"{text}, 0 < beta <= 30") if name == "beta" else
+    (f"--{name.replace('_', '-')}", name, unit,
+     text + (f", {note}" if name == "nu" else ""))
+    for name, unit, text, note in INPUTS)
 
 
 def add_cone_arguments(parser: argparse.ArgumentParser) -> None:

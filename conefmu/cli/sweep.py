@@ -37,7 +37,7 @@ import model
 from model.analysis import sweep as ms
 from model.analysis.fidelity import FIDELITIES, METRICS
 
-from ._common import CliError, positive_int
+from ._common import _CONE_OPTIONS, CliError, positive_int
 
 __all__ = ["add_arguments", "run", "parse_values", "read_scenes", "write_table", "HELP"]
 
@@ -45,16 +45,10 @@ HELP = ("sweep scenes (a grid or a CSV) with the fidelity plan: one row per scen
         "peaks, the model chosen, the regime and any breakdown (CSV or Parquet); resumable; "
         "on Dask with --dask-local/--scheduler; --plot DIR for the envelope maps")
 
-_AXES = (
-    # (flag, DesignScene field, unit, help)
-    ("--h", "h", "m", "shell thickness"),
-    ("--beta-deg", "beta_deg", "deg", "deadrise angle, 0 < beta <= 30"),
-    ("--V", "V", "m/s", "entry speed"),
-    ("--R", "R", "m", "length of the cone generator"),
-    ("--E", "E", "Pa", "Young's modulus of the shell"),
-    ("--rho-s", "rho_s", "kg/m^3", "density of the shell"),
-    ("--nu", "nu", "1", "Poisson ratio, 0 < nu < 0.5"),
-    ("--rho", "rho", "kg/m^3", "density of the liquid"),
+_AXES = tuple(
+    # (flag, DesignScene field, unit, help): the cone's options (beta in degrees), the drop
+    (flag, "beta_deg" if field == "beta" else field, unit, text)
+    for flag, field, unit, text in _CONE_OPTIONS) + (
     ("--drop-mass", "drop_mass", "kg", "free drop of a body of this mass (frame and shell, "
      "g = 9.81 m/s2) reaching the water at --V"),
 )

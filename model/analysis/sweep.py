@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..core.cone import INPUTS as CONE_INPUTS
 from ..core.cone import Cone
 from ..core.tables import get_tables, memory_cache_info
 from ..core.wetdry import regime, time_ratio
@@ -269,22 +270,15 @@ class DesignScene:
     `scene_id` hashes the inputs that are not None: an optional input added later with
     default None (as `drop_mass`) leaves the ids, and so the journals, of existing sweeps
     unchanged."""
+    # the cone's inputs (model.core.cone.INPUTS, beta in degrees), the paper's case 2
     h: float = 0.01
-    """shell thickness [m]"""
     beta_deg: float = 10.0
-    """deadrise angle [deg]"""
     V: float = 12.0
-    """entry speed [m/s]"""
     R: float = 1.0
-    """generator length [m]"""
     E: float = 2.1e11
-    """Young's modulus [Pa]"""
     rho_s: float = 7850.0
-    """shell density [kg/m^3]"""
     nu: float = 0.3
-    """Poisson ratio [1]"""
     rho: float = 1000.0
-    """liquid density [kg/m^3]"""
     drop_mass: float | None = None
     """mass of a dropped body, frame and shell [kg] (model.FreeDrop, g = 9.81 m/s2, speed V
     at contact); None: the paper's constant speed V"""
@@ -334,16 +328,11 @@ class DesignScene:
 
 
 
-_INPUT_COLUMNS = (
-    # (name, type, unit, meaning), in the order of DesignScene's fields
-    ("h", "float", "m", "shell thickness"),
-    ("beta_deg", "float", "deg", "deadrise angle"),
-    ("V", "float", "m/s", "entry speed"),
-    ("R", "float", "m", "length of the generator"),
-    ("E", "float", "Pa", "Young's modulus of the shell"),
-    ("rho_s", "float", "kg/m^3", "density of the shell"),
-    ("nu", "float", "1", "Poisson ratio"),
-    ("rho", "float", "kg/m^3", "density of the liquid"),
+_INPUT_COLUMNS = tuple(
+    # (name, type, unit, meaning), in the order of DesignScene's fields: the cone's inputs
+    # (model.core.cone.INPUTS, beta in degrees), then the scene's own
+    ("beta_deg", "float", "deg", text) if name == "beta" else (name, "float", unit, text)
+    for name, unit, text, _ in CONE_INPUTS) + (
     ("drop_mass", "float", "kg", "mass of a free-dropped body (g = 9.81, speed V at contact); "
      "empty: constant speed V"),
     ("material", "str", "", "material name (MATERIALS), empty if given by E, rho_s, nu"),

@@ -13,13 +13,24 @@ from dataclasses import dataclass, fields, replace
 
 from .checks import check_finite_positive, check_real
 
-__all__ = ["Cone"]
+__all__ = ["Cone", "INPUTS"]
 
 BETA_MAX = math.radians(30.0)
 
 
-_UNITS = {"h": "m", "beta": "rad", "V": "m/s", "R": "m", "E": "Pa", "rho_s": "kg/m^3",
-          "rho": "kg/m^3"}
+# The inputs, for every table of them (the CLI's options, the sweep's columns): field, SI
+# unit, what it is, and the range where it is narrower than "> 0".
+INPUTS = (
+    ("h", "m", "shell thickness", "0 < h < R"),
+    ("beta", "rad", "deadrise angle", "0 < beta <= 30 deg"),
+    ("V", "m/s", "entry speed", ""),
+    ("R", "m", "length of the cone generator", ""),
+    ("E", "Pa", "Young's modulus of the shell", ""),
+    ("rho_s", "kg/m^3", "density of the shell", ""),
+    ("nu", "1", "Poisson ratio", "0 < nu < 0.5"),
+    ("rho", "kg/m^3", "density of the liquid", ""),
+)
+_UNITS = {name: unit for name, unit, _, _ in INPUTS if name != "nu"}
 # Derived groups that must come out as finite positive floats (inputs many decades apart can
 # overflow or underflow them, e.g. V = 1e200 m/s).
 _DERIVED = ("alpha", "gamma", "delta", "T_sc", "w_scale", "p_scale", "F_scale",
