@@ -86,9 +86,7 @@ class Result:
     def P_e(self) -> np.ndarray:
         """Momentum of the shell's elastic motion relative to the body [kg m/s], downward
         positive: -rho_s h int w_t dS = -rho_s h 2 pi R^2 sum_n b'_n int_0^1 psi_n r dr (M18)."""
-        cone = self.cone
-        P = loads.psi_moments(self.tables.modes, np.array([1.0]))[0]
-        return -cone.rho_s * cone.h * 2 * np.pi * cone.R**2 * (self.bdot @ P)
+        return self.bdot @ self.solver.elastic_momentum_operator()
 
     # ----------------------------------------------------------- structure
 

@@ -506,6 +506,15 @@ class Solver:
         """psi_n(x/R), (N, X): w = b @ op with b in metres."""
         return self.tables.psi(np.asarray(x_rel, dtype=float))
 
+    def elastic_momentum_operator(self) -> np.ndarray:
+        """e (N,) [kg]: the momentum of the shell's elastic motion relative
+        to the body, downward positive, is P_e = bdot @ e [kg m/s] (bdot in m/s), and its
+        rate dP_e/dt = bddot @ e [N]: P_e = -rho_s h int w_t dS = -rho_s h 2 pi R^2 sum_n
+        b'_n int_0^1 psi_n r dr (docs/physics.md (M14), (M18))."""
+        c = self.cone
+        P = loads.psi_moments(self.tables.modes, np.array([1.0]))[0]
+        return -c.rho_s * c.h * 2 * math.pi * c.R**2 * P
+
     # --------------------------------------------------------------- state
     def get_state(self) -> dict:
         """Everything needed to continue from here (picklable for the built-in methods)."""

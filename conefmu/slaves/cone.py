@@ -8,7 +8,13 @@ therefore gives exactly the library's numbers; the communication step never chan
 Motion (parameter `motion`): "constant" (the paper: speed V), "free_drop" (a body of `mass`
 under gravity `g`, speed V at t = 0) or "input": the speed is the input V_in, read at the
 start of each communication step and continued linearly over it with the slope of the last
-two values read (held over the first step); see model.dynamics.motion.InputSpeed.
+two values read (held over the first step; with `start_at_V` the first step's speed is the
+parameter V instead); see model.dynamics.motion.InputSpeed.
+
+For a coupled drop (issue 17, conefmu.cosim) it also gives F_rest = F - m_added acc (the
+force less its added-mass part, acc the acceleration it was driven with) and Pdot_e, the
+rate of change of the shell's elastic momentum (docs/physics.md (M14)), which a body FMU
+needs to obey the monolithic drop's equation (M15).
 At initialisation one log line beginning `kernel:` says which code runs radau13: the library
 the FMU ships ("shipped"), one built on this host ("compiled") or its numpy code ("numpy").
 """
@@ -94,8 +100,8 @@ class ConeFMUBase(FmiSlave):
                 setter=lambda v, k=k: self._gauges.__setitem__(k, float(v)))
         # The Real outputs are slots of one vector (FmiSlave.output_values), in this order:
         # a, adot, F, w_max, b[1..n_max], per gauge w and the four strains, then the body's
-        # V_body, z, acc, m_added; _publish computes it with two matrix-vector products and
-        # sets it at once.
+        # V_body, z, acc, m_added, then F_rest and Pdot_e; _publish computes it with two
+        # matrix-vector products and sets it at once.
         self._stage = 1
         out = self.output
         out("a", unit="m", description="wetted radius of the cone (R once fully wetted)",
@@ -141,6 +147,12 @@ class ConeFMUBase(FmiSlave):
                                "at the start of each communication step and continued over "
                                "it linearly with the slope of the last two values read (held "
                                "over the first step)")
+        self.start_at_V = False
+        par("start_at_V", vtype=bool,
+            description="motion = input: over the first communication step the speed is the "
+                        "parameter V, whatever V_in holds then (V_in is read from the second "
+                        "step on); for masters that start every connection at 0 before any "
+                        "output exists (FMPy's SSP loop), docs/fmi.md")
         b0 = self._body0
         out("V_body", unit="m/s", description="speed of the body, downward positive",
             slot=b0)
@@ -150,6 +162,14 @@ class ConeFMUBase(FmiSlave):
                                             "the water decelerates it)", slot=b0 + 2)
         out("m_added", unit="kg", description="added mass of the wetted disc, 4 rho a^3 / 3",
             slot=b0 + 3)
+        # the coupled drop (issue 17), declared last for the same reason
+        out("F_rest", unit="N", description="the force less its added-mass part, F - m_added "
+                                            "acc (acc the body acceleration the cone was "
+                                            "driven with, the output acc)", slot=b0 + 4)
+        out("Pdot_e", unit="N", description="rate of change of the shell's elastic momentum "
+                                            "relative to the body, downward positive "
+                                            "(docs/physics.md M14): the body's equation is "
+                                            "M V' = M g - F - Pdot_e", slot=b0 + 5)
         self.output_values[b0] = c.V
         self._values = np.array(self.output_values)               # what _publish fills
         self._solver = None
@@ -215,10 +235,11 @@ class ConeFMUBase(FmiSlave):
         per_gauge = [self._solver.deflection_operator(gauges)] + [ops[name] for name in STRAINS]
         self._gauge_op = np.ascontiguousarray(
             np.stack(per_gauge, axis=-1).reshape(n_modes, 4 * _PER_GAUGE))
+        self._momentum_op = self._solver.elastic_momentum_operator()
         self._values = np.zeros(len(self.output_values))
         self._t_comm = getattr(self, "_start_time", 0.0)
         if self.motion == "input":
-            self._publish_body_only(self.V_in)
+            self._publish_body_only(self.V if self.start_at_V else self.V_in)
         else:
             self._publish(self._solver.advance_to(0.0))
 
@@ -233,7 +254,10 @@ class ConeFMUBase(FmiSlave):
         t_new = current_time + step_size
         t0 = getattr(self, "_start_time", 0.0)
         if self.motion == "input":
-            self._solver.motion.extend(current_time - t0, t_new - t0, self.V_in)
+            motion = self._solver.motion
+            first = motion.last_input is None
+            motion.extend(current_time - t0, t_new - t0,
+                          self.V if first and self.start_at_V else self.V_in)
         self._publish(self._solver.advance_to(t_new - t0))
         self._t_comm = t_new
         return True
@@ -242,7 +266,7 @@ class ConeFMUBase(FmiSlave):
         """Outputs before the first step of an input-driven motion: nothing has moved yet."""
         v = self._values
         v[:] = 0.0
-        v[self._body0:self._body0 + 4] = float(V), -float(self.z0), 0.0, 0.0
+        v[self._body0:self._body0 + 6] = float(V), -float(self.z0), 0.0, 0.0, 0.0, 0.0
         self.publish(v)
 
     def _publish(self, snap):
@@ -253,6 +277,10 @@ class ConeFMUBase(FmiSlave):
         v[_B0:_B0 + len(b)] = b
         v[_B0 + self.n_max:b0] = b @ self._gauge_op
         v[b0], v[b0 + 1], v[b0 + 2], v[b0 + 3] = snap.V, snap.z, snap.acc, snap.m_added
+        # F_rest: the acc the force was computed with is the snapshot's (for an input, the
+        # slope of its continuation over the step just made, the output acc)
+        v[b0 + 4] = snap.F - snap.m_added * snap.acc
+        v[b0 + 5] = snap.bddot @ self._momentum_op
         if not np.isfinite(v).all():
             raise model.SolverError(f"non-finite outputs at t = {snap.t:.6g} s")
         self.publish(v)
