@@ -18,7 +18,7 @@ from ._common import CliError, show_warning
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
-SUBCOMMANDS = ("modes", "simulate", "sweep", "demo", "host-env")
+SUBCOMMANDS = ("modes", "simulate", "sweep", "demo", "drop", "host-env")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -8,8 +8,8 @@ extension modules were built for.  The interpreter it starts is the base install
 not the virtual environment's (``sys.prefix`` is the base install; a venv is only found
 from a ``python`` executable: the embedded interpreter looks for ``python3`` on ``PATH``, so
 only where the venv is activated does it find the venv by itself), so the environment's
-site-packages must be on ``PYTHONPATH``.  ``PYTHONHOME`` must not point at the venv (the host aborts at start: the
-venv has no standard library).
+site-packages must be on ``PYTHONPATH``.  ``PYTHONHOME`` must not point at the venv (the
+host aborts at start: the venv has no standard library).
 
     conefmu host-env            # prints export lines for a POSIX shell
     conefmu host-env --check    # ... and checks that an embedded interpreter imports scipy

@@ -227,7 +227,9 @@ def _libcosim_osp(path, t_end):
                          f"{system.BODY!r}")
     text = Path(path).read_text()
     step = float(text.split("<BaseStepSize>")[1].split("</BaseStepSize>")[0])
-    return _drive(execution, ic, ib, t_end, int(round(step * 1e9)), "libcosim-osp")
+    ecco = "<Algorithm>ecco</Algorithm>" in text
+    return _drive(execution, ic, ib, t_end, int(round(step * 1e9)),
+                  "libcosim-osp-ecco" if ecco else "libcosim-osp")
 
 
 def _drive(execution, ic, ib, t_end, step_ns, master, keep=None):
@@ -243,7 +245,7 @@ def _drive(execution, ic, ib, t_end, step_ns, master, keep=None):
     t, body_rows, cone_rows, status = [], [], [], "ok"
     now = 0
     # a fixed step ends on the step nearest t_end; ECCO's steps vary: it runs past t_end
-    limit = end_ns if master == "libcosim-ecco" else end_ns - step_ns // 2
+    limit = end_ns if master.endswith("ecco") else end_ns - step_ns // 2
     while now < limit:
         if not execution.step(1):
             status = f"stopped at t = {now / 1e9!r} s: a step failed (a slave discarded it)"

@@ -136,8 +136,10 @@ def osp_system_structure(cone_params: dict, body_params: dict, step: float, sche
                          ecco: dict | None = None) -> str:
     """OspSystemStructure.xml of the coupled drop: the FMUs at <fmu_dir>/ConeFMU.fmu and
     <fmu_dir>/DropBody.fmu (relative to the file), their parameters as initial values, the
-    scheme's connections; algorithm "ecco" declares the power bond cone.F/cone.V_in -
-    body.V/body.F (the two connections carry powerBond="port")."""
+    scheme's connections: with algorithm "fixed" the force/velocity pair as one
+    VariableGroupConnection of the two ports (the OSP model descriptions' groups), with
+    "ecco" as the two VariableConnections of the power bond "port" (libcosim's ECCO reads
+    the bond from connections with powerBond and causality attributes, not from groups)."""
     check_scheme(scheme)
     if algorithm not in ALGORITHMS:
         raise ValueError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
@@ -148,11 +150,18 @@ def osp_system_structure(cone_params: dict, body_params: dict, step: float, sche
         return (f'    <Simulator name="{name}" source={quoteattr(f"{fmu_dir}/{source}")}>\n'
                 f"      <InitialValues>\n{values}\n      </InitialValues>\n    </Simulator>")
 
-    bonded = {(CONE, "F", BODY, "F"), (BODY, "V", CONE, "V_in")} if algorithm == "ecco" \
-        else set()
+    port = {(CONE, "F", BODY, "F"), (BODY, "V", CONE, "V_in")}
     lines = []
+    if algorithm == "fixed":
+        # the port's force and velocity through the OSP model descriptions' variable groups
+        lines.append(f"    <VariableGroupConnection>\n"
+                     f'      <VariableGroup simulator="{CONE}" name="port"/>\n'
+                     f'      <VariableGroup simulator="{BODY}" name="port"/>\n'
+                     f"    </VariableGroupConnection>")
     for a, out, b, inp in connections(scheme):
-        if (a, out, b, inp) in bonded:
+        if (a, out, b, inp) in port and algorithm == "fixed":
+            continue
+        if (a, out, b, inp) in port:
             lines.append(f'    <VariableConnection powerBond="port">\n'
                          f'      <Variable simulator="{a}" name="{out}" causality="output"/>\n'
                          f'      <Variable simulator="{b}" name="{inp}" causality="input"/>\n'
@@ -162,7 +171,7 @@ def osp_system_structure(cone_params: dict, body_params: dict, step: float, sche
                          f'      <Variable simulator="{a}" name="{out}"/>\n'
                          f'      <Variable simulator="{b}" name="{inp}"/>\n'
                          f"    </VariableConnection>")
-    algo = ""
+    algo = "  <Algorithm>fixedStep</Algorithm>\n"
     ecco_xml = ""
     if algorithm == "ecco":
         p = ecco_parameters(step, **(ecco or {}))
