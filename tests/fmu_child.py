@@ -6,7 +6,7 @@ Imports only fmpy (not `model` nor `conefmu`), so the FMU runs on the copies of 
 it ships in resources/. Each case is a dict:
 
     {"name": str, "params": {variable: value}, "expect": "init" | "discard",
-     "dt": float, "steps": int}
+     "dt": float, "steps": int, "probe": output read after (optional, default "F")}
 
 "init": the FMU is instantiated with a logger, the parameters are set, initialisation must
 fail; "discard": initialisation must succeed and some doStep (of at most `steps` steps of
@@ -60,6 +60,8 @@ class Host:
         for name, value in params.items():
             if self.types[name] == "Integer":
                 self.fmu.setInteger([self.vr[name]], [int(value)])
+            elif self.types[name] == "Boolean":
+                self.fmu.setBoolean([self.vr[name]], [bool(value)])
             elif self.types[name] == "String":
                 self.fmu.setString([self.vr[name]], [str(value)])
             else:
@@ -102,7 +104,7 @@ def run_case(unzip_dir, md, case):
     # the host is alive: a new instance with good parameters works
     good = Host(unzip_dir, md, case["name"] + "-after")
     good.init({})
-    t, vr_F = 0.0, good.vr["F"]
+    t, vr_F = 0.0, good.vr[case.get("probe", "F")]
     for k in range(steps):
         good.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=dt)
         t = (k + 1) * dt
