@@ -290,7 +290,7 @@ def test_libcosim_and_fmpy_ssp_agree(fmus, tmp_path, scheme):
     derivative of the modes; 3e-11 in the strains), at rtol = 1e-11 by 3e-11 (measured)."""
     cone, body = cosim.drop_parameters(mass=5.0, scheme=scheme)
     cone["rtol"] = 1e-11
-    late = dict(cone, start_at_V=False)
+    late = dict(cone, start_at_V=0)
     lib, lib_late = libcosim_runs(tmp_path, [api_job(fmus, cone, body, 1e-5, T_SHORT, scheme),
                                              api_job(fmus, late, body, 1e-5, T_SHORT, scheme)])
     ssp = cosim.run_fmpy_ssp(cone, body, 1e-5, T_SHORT, scheme=scheme, fmus=fmus)

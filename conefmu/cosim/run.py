@@ -17,7 +17,7 @@ process: libcosim ends its process (std::terminate) when an FMU fails to initial
 Both masters exchange once per step, Jacobi-style; they differ at the start: libcosim passes
 the outputs of initialisation into the inputs before the first step (cone.V_in = body V0),
 FMPy's loop sets every input connector to 0.0 for the first step. The cone then holds
-V_in = 0 over the first step; its parameter start_at_V = true (set by drop_parameters) makes
+V_in = 0 over the first step; its parameter start_at_V = 1 (set by drop_parameters) makes
 it take its parameter V for that step instead, and both masters start the same way: the
 body's inputs are 0 in both (the cone starts above the water, where its force is 0).
 """

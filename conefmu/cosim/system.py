@@ -51,7 +51,7 @@ def drop_parameters(cone: model.Cone | None = None, mass: float = 5.0, height: f
     cone_params = {"h": cone.h, "beta": cone.beta, "V": cone.V, "R": cone.R, "E": cone.E,
                    "rho_s": cone.rho_s, "nu": cone.nu, "rho": cone.rho, "N": int(n_modes),
                    "motion": "input", "z0": float(height), "V_in": cone.V,
-                   "start_at_V": True}
+                   "start_at_V": 1}
     body_params = {"mass": float(mass), "g": float(g), "V0": cone.V, "z0": -float(height),
                    "extrapolate": int(extrapolate), "corrected": scheme == "corrected"}
     return cone_params, body_params

@@ -147,12 +147,12 @@ class ConeFMUBase(FmiSlave):
                                "at the start of each communication step and continued over "
                                "it linearly with the slope of the last two values read (held "
                                "over the first step)")
-        self.start_at_V = False
-        par("start_at_V", vtype=bool,
-            description="motion = input: over the first communication step the speed is the "
+        self.start_at_V = 0
+        par("start_at_V", vtype=int, min=0, max=1,
+            description="motion = input, 1: over the first communication step the speed is the "
                         "parameter V, whatever V_in holds then (V_in is read from the second "
                         "step on); for masters that start every connection at 0 before any "
-                        "output exists (FMPy's SSP loop), docs/fmi.md")
+                        "output exists (FMPy's SSP loop), docs/fmi.md; 0: V_in throughout")
         b0 = self._body0
         out("V_body", unit="m/s", description="speed of the body, downward positive",
             slot=b0)

@@ -19,7 +19,7 @@
         <InitialValue variable="motion"><String value="input"/></InitialValue>
         <InitialValue variable="z0"><Real value="0.001"/></InitialValue>
         <InitialValue variable="V_in"><Real value="8.28"/></InitialValue>
-        <InitialValue variable="start_at_V"><Boolean value="true"/></InitialValue>
+        <InitialValue variable="start_at_V"><Integer value="1"/></InitialValue>
       </InitialValues>
     </Simulator>
     <Simulator name="body" source="./DropBody.fmu">
