@@ -5,7 +5,7 @@ repeated, the system files of examples/drop_test, the coupled drop against the m
 model.FreeDrop at mass ratio 100 (its error falls with the step), ECCO, `conefmu drop`.
 
 libcosim runs in child processes (it ends its process when an FMU fails to initialise);
-several runs share one child to keep the cost down."""
+several runs share one child (cosim.run_libcosim_many) to keep the cost down."""
 
 from __future__ import annotations
 
@@ -41,44 +41,9 @@ def fmus(tmp_path_factory):
 
 
 # ------------------------------------------------------------------- libcosim in a child
-_CHILD = r"""
-import json, sys
-import numpy as np
-from conefmu.cosim import run as R
-jobs, out = json.loads(sys.argv[1]), sys.argv[2]
-arrays = {}
-for i, job in enumerate(jobs):
-    kind = job.pop("kind")
-    r = R._libcosim_api(**job) if kind == "api" else R._libcosim_osp(**job)
-    for k, v in r.to_arrays().items():
-        arrays[f"{i}:{k}"] = v
-    arrays[f"{i}:meta"] = np.array(json.dumps({"status": r.status, "master": r.master}))
-np.savez(out, **arrays)
-"""
-
-
-def libcosim_runs(tmp_path, jobs) -> list:
-    """Several libcosim runs in ONE child process: jobs are dicts of run._libcosim_api's
-    (kind "api") or _libcosim_osp's (kind "osp") arguments."""
-    out = tmp_path / "runs.npz"
-    proc = subprocess.run([sys.executable, "-c", _CHILD, json.dumps(jobs), str(out)],
-                          capture_output=True, text=True, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-3000:] + proc.stdout[-2000:]
-    runs = []
-    with np.load(out) as z:
-        for i in range(len(jobs)):
-            d = {k.split(":", 1)[1]: z[k] for k in z.files if k.startswith(f"{i}:")}
-            meta = json.loads(str(d.pop("meta")))
-            strains = {s: d.pop(f"eps_{s}") for s in ("xx_inner", "xx_outer", "tt_inner",
-                                                      "tt_outer")}
-            runs.append(CoupledRun(**d, strains=strains, **meta))
-    return runs
-
-
 def api_job(fmus, cone, body, step, t_end, scheme="plain", algorithm="fixed", ecco=None):
-    return {"kind": "api", "cone_fmu": str(fmus[0]), "body_fmu": str(fmus[1]), "cone": cone,
-            "body": dict(body, corrected=scheme == "corrected"), "step": step,
-            "t_end": t_end, "scheme": scheme, "algorithm": algorithm, "ecco": ecco}
+    return {"cone_params": cone, "body_params": body, "step": step, "t_end": t_end,
+            "scheme": scheme, "algorithm": algorithm, "fmus": fmus, "ecco": ecco}
 
 
 def rel_diff(a: CoupledRun, b: CoupledRun) -> float:
@@ -291,7 +256,7 @@ def test_libcosim_and_fmpy_ssp_agree(fmus, tmp_path, scheme):
     cone, body = cosim.drop_parameters(mass=5.0, scheme=scheme)
     cone["rtol"] = 1e-11
     late = dict(cone, start_at_V=0)
-    lib, lib_late = libcosim_runs(tmp_path, [api_job(fmus, cone, body, 1e-5, T_SHORT, scheme),
+    lib, lib_late = cosim.run_libcosim_many([api_job(fmus, cone, body, 1e-5, T_SHORT, scheme),
                                              api_job(fmus, late, body, 1e-5, T_SHORT, scheme)])
     ssp = cosim.run_fmpy_ssp(cone, body, 1e-5, T_SHORT, scheme=scheme, fmus=fmus)
     assert lib.ok and ssp.ok and len(lib.t) == len(ssp.t) == 40
@@ -354,7 +319,7 @@ def test_coupled_drop_at_mass_ratio_100_converges_to_the_free_drop(fmus, tmp_pat
     steps = (4e-5, 2e-5, 1e-5)
     jobs = [api_job(fmus, cone, body, dt, 4e-3) for dt in steps]
     jobs.append(api_job(fmus, cone, body, 1e-5, 4e-3, scheme="corrected"))
-    runs = libcosim_runs(tmp_path, jobs)
+    runs = cosim.run_libcosim_many(jobs)
     assert all(r.ok for r in runs)
     errs = [_errors(r, M) for r in runs]
     for name in ("V", "F"):
@@ -371,7 +336,7 @@ def test_ecco_runs_the_power_bond(fmus, tmp_path):
     3.1e-4, F 9.0e-4 measured)."""
     M = 100 * M_A
     cone, body = cosim.drop_parameters(mass=M)
-    run, = libcosim_runs(tmp_path, [api_job(fmus, cone, body, 1e-5, 3e-3, algorithm="ecco",
+    run, = cosim.run_libcosim_many([api_job(fmus, cone, body, 1e-5, 3e-3, algorithm="ecco",
                                             ecco={"abs_tolerance": 1.0,
                                                   "rel_tolerance": 1e-3})])
     assert run.ok and run.t[-1] >= 3e-3 - 1e-12
@@ -404,12 +369,12 @@ def test_example_system_files_run_in_libcosim_and_fmpy(fmus, tmp_path):
     system.fmus_into(folder, *fmus)
     t_end = 2e-4
     cone, body = cosim.drop_parameters(mass=5.0)
-    jobs = [{"kind": "osp", "path": str(folder / f), "t_end": t_end}
+    jobs = [{"osp": folder / f, "t_end": t_end}
             for f in ("OspSystemStructure.xml", "OspSystemStructure_corrected.xml",
                       "OspSystemStructure_ecco.xml")]
     jobs += [api_job(fmus, cone, body, system.EXAMPLE_STEP, t_end, s)
              for s in ("plain", "corrected")]
-    plain, corrected, ecco, api_plain, api_corrected = libcosim_runs(tmp_path, jobs)
+    plain, corrected, ecco, api_plain, api_corrected = cosim.run_libcosim_many(jobs)
     assert all(r.ok for r in (plain, corrected, ecco))
     assert rel_diff(plain, api_plain) == 0.0 and rel_diff(corrected, api_corrected) == 0.0
     assert rel_diff(plain, corrected) > 1e-6              # the schemes do differ

@@ -12,7 +12,8 @@ Each returns a `CoupledRun`: time histories at the communication points after t 
 body's V, z, acc; the cone's F, m_added, F_rest, Pdot_e, a and the gauge strains), numpy
 arrays, and a status ("ok", or why the run stopped early: a discarded step, e.g. a contact
 line that would recede when the exchange diverges). `isolated=True` runs libcosim in a child
-process: libcosim ends its process (std::terminate) when an FMU fails to initialise.
+process: libcosim ends its process (std::terminate) when an FMU fails to initialise;
+`run_libcosim_many(jobs)` runs several in one child.
 
 Both masters exchange once per step, Jacobi-style; they differ at the start: libcosim passes
 the outputs of initialisation into the inputs before the first step (cone.V_in = body V0),
@@ -36,8 +37,8 @@ import numpy as np
 
 from . import system
 
-__all__ = ["CoupledRun", "run_libcosim", "run_osp_config", "run_fmpy_ssp", "build_fmus",
-           "STRAINS"]
+__all__ = ["CoupledRun", "run_libcosim", "run_libcosim_many", "run_osp_config",
+           "run_fmpy_ssp", "run_ssp_file", "build_fmus", "STRAINS"]
 
 STRAINS = ("xx_inner", "xx_outer", "tt_inner", "tt_outer")
 _CONE_OUT = ("F", "m_added", "F_rest", "Pdot_e", "a")
@@ -129,19 +130,42 @@ def run_libcosim(cone_params: dict, body_params: dict, step: float, t_end: float
     nanoseconds (libcosim's clock); algorithm "fixed" steps it t_end / step times, "ecco"
     starts with it and lets libcosim's ECCO controller change it (ecco: changes to
     system.ecco_parameters). fmus: (ConeFMU.fmu, DropBody.fmu), default dist/."""
+    args = _api_args(cone_params, body_params, step, t_end, scheme, algorithm, fmus, ecco)
+    if isolated:
+        return _in_child([("api", args)])[0]
+    return _libcosim_api(**args)
+
+
+def _api_args(cone_params, body_params, step, t_end, scheme="plain", algorithm="fixed",
+              fmus=None, ecco=None) -> dict:
     _check(step, t_end)
     system.check_scheme(scheme)
     if algorithm not in system.ALGORITHMS:
         raise ValueError(f"algorithm must be one of {', '.join(system.ALGORITHMS)}, got "
                          f"{algorithm!r}")
     cone_fmu, body_fmu = _fmus(fmus)
-    body_params = dict(body_params, corrected=scheme == "corrected")
-    args = {"cone_fmu": str(cone_fmu), "body_fmu": str(body_fmu), "cone": cone_params,
-            "body": body_params, "step": step, "t_end": t_end, "scheme": scheme,
-            "algorithm": algorithm, "ecco": ecco}
+    return {"cone_fmu": str(cone_fmu), "body_fmu": str(body_fmu), "cone": dict(cone_params),
+            "body": dict(body_params, corrected=scheme == "corrected"), "step": step,
+            "t_end": t_end, "scheme": scheme, "algorithm": algorithm, "ecco": ecco}
+
+
+def run_libcosim_many(jobs, isolated: bool = True) -> list:
+    """Several libcosim runs, in ONE child process by default (a process start and the
+    FMUs' first load paid once): each job is a dict of run_libcosim's arguments (cone_params,
+    body_params, step, t_end and optionally scheme, algorithm, fmus, ecco), or {"osp": path
+    of an OspSystemStructure.xml, "t_end": ...}. Returns their CoupledRuns in order. If an FMU
+    fails to initialise, libcosim ends the child: RuntimeError for the whole batch."""
+    prepared = []
+    for job in jobs:
+        job = dict(job)
+        if "osp" in job:
+            prepared.append(("osp", {"path": str(Path(job["osp"]).resolve()),
+                                     "t_end": job["t_end"]}))
+        else:
+            prepared.append(("api", _api_args(**job)))
     if isolated:
-        return _in_child("api", args)
-    return _libcosim_api(**args)
+        return _in_child(prepared)
+    return [_libcosim_api(**a) if k == "api" else _libcosim_osp(**a) for k, a in prepared]
 
 
 def run_osp_config(path, t_end: float, isolated: bool = False) -> CoupledRun:
@@ -150,7 +174,7 @@ def run_osp_config(path, t_end: float, isolated: bool = False) -> CoupledRun:
     The FMUs must be where its sources point (relative to the file)."""
     args = {"path": str(Path(path).resolve()), "t_end": t_end}
     if isolated:
-        return _in_child("osp", args)
+        return _in_child([("osp", args)])[0]
     return _libcosim_osp(**args)
 
 
@@ -259,28 +283,36 @@ def _drive(execution, ic, ib, t_end, step_ns, master, keep=None):
 
 
 # ------------------------------------------------------------------------------ isolation
-def _in_child(kind, args) -> CoupledRun:
+def _in_child(jobs) -> list:
+    """Run [(kind, args), ...] in a child process (python -m conefmu.cosim.run)."""
     with tempfile.TemporaryDirectory(prefix="conefmu_cosim_") as tmp:
-        out = Path(tmp) / "run.npz"
-        proc = subprocess.run([sys.executable, "-m", "conefmu.cosim.run", kind,
-                               json.dumps(args), str(out)], capture_output=True, text=True,
-                              timeout=3600)
+        out = Path(tmp) / "runs.npz"
+        proc = subprocess.run([sys.executable, "-m", "conefmu.cosim.run", json.dumps(jobs),
+                               str(out)], capture_output=True, text=True, timeout=3600)
         if proc.returncode != 0 or not out.exists():
             raise RuntimeError(f"the libcosim child process failed (exit code "
                                f"{proc.returncode}): {proc.stderr[-2000:]}"
                                f"{proc.stdout[-2000:]}")
         with np.load(out, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-    meta = json.loads(str(data.pop("meta")))
-    strains = {s: data.pop(f"eps_{s}") for s in STRAINS}
-    return CoupledRun(**data, strains=strains, **meta)
+    runs = []
+    for i in range(len(jobs)):
+        d = {k.split(":", 1)[1]: v for k, v in data.items() if k.startswith(f"{i}:")}
+        meta = json.loads(str(d.pop("meta")))
+        strains = {s: d.pop(f"eps_{s}") for s in STRAINS}
+        runs.append(CoupledRun(**d, strains=strains, **meta))
+    return runs
 
 
 def _child_main(argv) -> int:
-    kind, args, out = argv[0], json.loads(argv[1]), argv[2]
-    run = _libcosim_api(**args) if kind == "api" else _libcosim_osp(**args)
-    np.savez(out, meta=json.dumps({"status": run.status, "master": run.master}),
-             **run.to_arrays())
+    jobs, out = json.loads(argv[0]), argv[1]
+    arrays = {}
+    for i, (kind, args) in enumerate(jobs):
+        run = _libcosim_api(**args) if kind == "api" else _libcosim_osp(**args)
+        arrays[f"{i}:meta"] = np.array(json.dumps({"status": run.status,
+                                                   "master": run.master}))
+        arrays.update({f"{i}:{k}": v for k, v in run.to_arrays().items()})
+    np.savez(out, **arrays)
     return 0
 
 
