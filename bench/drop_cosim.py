@@ -1,8 +1,9 @@
 """The coupled drop's figures (issue 17): ConeFMU + DropBody in libcosim against the
 monolithic model.FreeDrop, case 1 from 1 mm above the water, 4 ms.
 
-* the coupling error at mass ratio M / m_a(R) = 100 and 5 kg (ratio 1.79), plain and
-  corrected exchange, at steps 40, 20, 10, 5 us, and the observed order per halving;
+* the coupling error (V, z over the run; F away from t*) at mass ratio M / m_a(R) = 100
+  and 5 kg (ratio 1.79), plain and corrected exchange, at steps 40, 20, 10, 5 us, and the
+  observed order per halving;
 * the same without the shell's elastic momentum rate Pdot_e (the error's floor);
 * libcosim against FMPy's SSP loop at rtol 1e-9 and 1e-11 (largest difference relative to
   each signal's range);
@@ -32,10 +33,16 @@ M_A = 4.0 * CASE1.rho * CASE1.R**3 / 3.0
 
 
 def errors(run, M):
+    """Largest errors relative to each signal's largest value; F away from t* (|t - t*| >
+    20 us), where the force drops by half and a sample between the two runs' t* would
+    measure the drop, not the error."""
     ref = model.simulate(CASE1, 12, t_eval=np.r_[0.0, run.t], motion=model.FreeDrop(M),
                          z0=1e-3)
-    return {k: float(np.abs(getattr(run, k) - getattr(ref, k)[1:]).max()
-                     / np.abs(getattr(ref, k)).max()) for k in ("V", "z", "F")}
+    far = np.abs(run.t - ref.t_star) > 2e-5
+    err = {k: float(np.abs(getattr(run, k) - getattr(ref, k)[1:]).max()
+                    / np.abs(getattr(ref, k)).max()) for k in ("V", "z")}
+    err["F"] = float(np.abs(run.F - ref.F[1:])[far].max() / np.abs(ref.F).max())
+    return err
 
 
 def rel_diff(a, b):
@@ -68,13 +75,14 @@ def main(argv=None) -> int:
                     print(f"ratio {label:>4} {scheme:9} {q}: " + "  ".join(
                         f"{x:.3e}" for x in e) + "   orders " + " ".join(
                         f"{o:.2f}" for o in order))
-            # without Pdot_e: the partitioned body misses P_e / M
+            # without Pdot_e: the partitioned body misses P_e / M (in this process: a
+            # child would import the connections unpatched)
             plain = system._FORCES["plain"]
             system._FORCES["plain"] = (("F", "F"),)
             try:
                 runs = cosim.run_libcosim_many([
                     {"cone_params": cone, "body_params": body, "step": dt, "t_end": 4e-3,
-                     "fmus": fmus} for dt in steps[-2:]])
+                     "fmus": fmus} for dt in steps[-2:]], isolated=False)
             finally:
                 system._FORCES["plain"] = plain
             e = [errors(r, M)["V"] for r in runs]
