@@ -269,6 +269,19 @@ def test_libcosim_and_fmpy_ssp_agree(fmus, tmp_path, scheme):
     assert rel_diff(ssp_late, lib) > 1e-3
 
 
+def test_a_diverging_exchange_stops_the_run_and_the_hosts_survive(fmus):
+    """A body of 10 g (mass ratio 0.004) under the plain exchange: the speed overshoots
+    below 0 in the impact stage, the cone discards the step (its contact line would
+    recede), libcosim's run stops there with a status saying so (the child exits 0) and
+    FMPy's loop raises: a detection, not a crash."""
+    cone, body = cosim.drop_parameters(mass=0.01)
+    run = cosim.run_libcosim(cone, body, 1e-5, 1e-3, fmus=fmus, isolated=True)
+    assert not run.ok and run.status.startswith("stopped at t = ")
+    assert 10 < len(run.t) < 100 and np.all(np.isfinite(run.V))
+    with pytest.raises(fmpy.fmi1.FMICallException, match="discard"):
+        cosim.run_fmpy_ssp(cone, body, 1e-5, 1e-3, fmus=fmus)
+
+
 _REPEAT = r"""
 import json, sys
 from conefmu import cosim
