@@ -178,7 +178,7 @@ def _run(name, rtol, t_frac=2.5):
 @pytest.mark.parametrize("rtol", [1e-7, 1e-8])
 @pytest.mark.parametrize("name", list(MOTIONS))
 def test_compiled_and_numpy_motion_runs_take_the_same_steps(monkeypatch, name, rtol):
-    """The same nsteps and nfev, F, b, V and z within 10 rtol of their largest values
+    """The same nsteps, nfev within 2 %, F, b, V and z within 10 rtol of their largest values
     (BACKENDS_AGREE). Measured with the shell at rest at contact under a frame that does not
     accelerate (gs = 0): 4e-10. Where the frame accelerates at contact (gs != 0: the free
     drops, the prescribed speeds here) the first step's error estimate is a cancellation at
@@ -191,7 +191,11 @@ def test_compiled_and_numpy_motion_runs_take_the_same_steps(monkeypatch, name, r
     solver_n, n = _run(name, rtol)
     assert solver_c.stepper.backend.name == "compiled"
     assert solver_n.stepper.backend.name == "numpy"
-    assert (solver_c.nsteps, solver_c.nfev) == (solver_n.nsteps, solver_n.nfev)
+    # The steps alike; their Newton iterations may stop one iteration apart where a
+    # convergence test sits at rounding level: nfev 1163 against 1170 (0.6 %) for the 1500 kg
+    # drop at rtol 1e-7 on one machine, equal on another (CI)
+    assert solver_c.nsteps == solver_n.nsteps
+    assert abs(solver_c.nfev - solver_n.nfev) <= 0.02 * solver_n.nfev
     for key in ("F", "b", "V", "z"):
         assert np.abs(c[key] - n[key]).max() <= BACKENDS_AGREE * rtol * np.abs(n[key]).max(), \
             key
