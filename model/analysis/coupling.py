@@ -1,0 +1,237 @@
+"""A partitioned drop test in pure Python: the cone and a rigid body exchanging values once per
+communication step, Jacobi-style, as a fixed-step co-simulation master does it (libcosim's
+fixed_step_algorithm, FMPy's SSP loop), without FMI. docs/coupling.md derives and measures
+where this exchange fails; bench/coupling_stability.py draws the map.
+
+The two sides:
+
+* the cone is stepped exactly as ConeFMU's do_step steps it (conefmu/slaves/cone.py):
+  `solver.motion.extend(t0, t1, V_in)` (model.dynamics.motion.InputSpeed: the input speed
+  continued linearly with the slope of the last two values, held over the first step), then
+  `solver.advance_to(t1)`; its outputs are the snapshot's F, m_added, acc and
+  F_rest = F - m_added acc (issue 17's new output). For the study it also gives
+  F_body = F + dP_e/dt (docs/physics.md (M40)), the force that moves a rigid body of the
+  whole mass as the monolithic model moves it, with P_e = -rho_s h 2 pi R^2 P.b' (M18);
+* `RigidCone`, the rigid-cone toy of the same exchange (b = 0, a = 4 z / pi, m_a = 4 a^3/3,
+  F = d(m_a v)/dt, (M10)-(M12) with b = 0): the added-mass model whose amplification factor
+  (M37)-(M38) docs/coupling.md derives;
+* the body is model.dynamics.body.RigidBody: plain M V' = M g - F, or corrected
+  (M + m_added) V' = M g - F_rest, its inputs held or extrapolated (its `extrapolate`).
+
+Exchange (Jacobi): at t_k every input takes the other side's output at t_k, then both sides
+step to t_{k+1}. The outputs before the first step are the FMUs' initial outputs: the body's
+V0, the cone's zeros (F = m_added = F_rest = 0).
+
+`coupled_drop` runs it, `reference_drop` is the monolithic model.FreeDrop of the same cone
+(model.simulate), `compare` measures the difference. "Diverged" (DIVERGED) is: a breakdown
+error of the model (WagnerBreakdown, SolverError, MotionError, any ArithmeticError), a
+non-finite value, or |V| > V_BOUND_FACTOR (V0 + g t_end): no body pushed up by the water
+can fall faster than twice its free fall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.checks import check_finite_positive, check_real
+from ..core.cone import Cone
+from ..dynamics import loads
+from ..dynamics.body import RigidBody
+from ..dynamics.motion import FreeDrop, InputSpeed, MotionError
+from ..integrate import DEFAULT_RTOL
+from ..solver import Solver
+from .fidelity import simulate
+
+__all__ = ["SCHEMES", "FORCES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone", "Coupled",
+           "coupled_drop", "reference_drop", "compare", "added_mass_R", "mass_for_ratio"]
+
+SCHEMES = ("plain", "corrected")
+FORCES = ("F", "F_body")
+V_BOUND_FACTOR = 2.0
+BREAKDOWNS = (ArithmeticError, MotionError)     # WagnerBreakdown, SolverError are Arithmetic
+
+
+def added_mass_R(cone: Cone) -> float:
+    """m_a(R) = 4 rho R^3 / 3 [kg], the added mass of the fully wetted cone (M10)."""
+    return float(loads.added_mass(1.0)) * cone.rho * cone.R**3
+
+
+def mass_for_ratio(cone: Cone, ratio: float) -> float:
+    """The body mass M [kg] of the mass ratio M / m_a(R)."""
+    return check_finite_positive("ratio", ratio, "M / m_a(R)") * added_mass_R(cone)
+
+
+class ElasticCone:
+    """The cone as ConeFMU steps it with motion = input (see the module docstring)."""
+
+    def __init__(self, cone: Cone, n_modes: int = 20, z0: float = 0.0,
+                 rtol: float = DEFAULT_RTOL, model: str = "shell"):
+        self.cone = cone
+        self.solver = Solver(cone, n_modes=n_modes, model=model, motion=InputSpeed(), z0=z0,
+                             rtol=rtol)
+        # M18: P_e = c_pe P.b' (b' in m/s), so dP_e/dt = c_pe P.b''
+        self._c_pe = -cone.rho_s * cone.h * 2 * math.pi * cone.R**2
+        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0}
+
+    def step(self, t0: float, t1: float, V_in: float) -> dict:
+        self.solver.motion.extend(t0, t1, V_in)          # as ConeFMU.step
+        s = self.solver.advance_to(t1)
+        F_body = s.F + self._c_pe * float(self.solver.system.P @ s.bddot)
+        self.out = {"F": s.F, "m_added": s.m_added, "acc": s.acc,
+                    "F_rest": s.F - s.m_added * s.acc, "F_body": F_body}
+        return self.out
+
+
+class RigidCone:
+    """The rigid-cone toy: the same input handling as InputSpeed (V linear over the step with
+    the slope of the last two inputs, held over the first), z integrated exactly, then
+    a = 4 z / pi (1 once wetted), m_a = 4 a^3 / 3, F = m_a v' + 4 a^2 a' v with a' = 4 v / pi
+    before full wetting, all in the paper's scales (rigid_wetted_radius, added_mass)."""
+
+    def __init__(self, cone: Cone, z0: float = 0.0):
+        self.cone = cone
+        self.zeta = -check_real("z0", z0, ">= 0 m") / (cone.R * math.sin(cone.beta))
+        self._last = None
+        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0}
+
+    def step(self, t0: float, t1: float, V_in: float) -> dict:
+        c = self.cone
+        T, V0 = c.T_sc, c.V
+        tau0, tau1, v = t0 / T, t1 / T, V_in / V0
+        slope = 0.0 if self._last is None else (v - self._last[1]) / (tau0 - self._last[0])
+        self._last = (tau0, v)
+        h = tau1 - tau0
+        self.zeta += v * h + slope * h * h / 2
+        v1 = v + slope * h
+        depth = max(self.zeta, 0.0)
+        a = float(loads.rigid_wetted_radius(depth))
+        m = float(loads.added_mass(a))
+        adot = loads.RIGID_ADOT * v1 if 0.0 < a < 1.0 else 0.0
+        F = m * slope + 4 * a * a * adot * v1
+        m_kg, acc = m * c.rho * c.R**3, slope * V0 / T
+        F_N = F * c.F_scale
+        self.out = {"F": F_N, "m_added": m_kg, "acc": acc, "F_rest": F_N - m_kg * acc,
+                    "F_body": F_N}
+        return self.out
+
+
+@dataclass
+class Coupled:
+    """A coupled run: the communication times t [s] (t[0] = 0), the body's V [m/s] and z [m],
+    the cone's F [N] there; status "ok" or DIVERGED with `reason`."""
+
+    t: np.ndarray
+    V: np.ndarray
+    z: np.ndarray
+    F: np.ndarray
+    status: str = "ok"
+    reason: str = ""
+    options: dict = field(default_factory=dict)
+
+    @property
+    def diverged(self) -> bool:
+        return self.status == DIVERGED
+
+
+DIVERGED = "diverged"
+
+
+def _check_choice(name, value, allowed):
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+    return value
+
+
+def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str = "plain",
+                 extrapolate: int = 0, g: float = 9.81, z0: float = 0.0,
+                 cone_model: str = "elastic", n_modes: int = 20, rtol: float = DEFAULT_RTOL,
+                 force: str = "F") -> Coupled:
+    """The Jacobi co-simulation of `cone` (speed cone.V at t = 0, vertex z0 [m] above the
+    water) and a body of `mass` [kg], communication step `step` [s] up to t_end [s].
+
+    scheme: "plain" (the body gets `force`, M V' = M g - F) or "corrected" (it also gets
+    m_added and F_rest = force - m_added acc, (M + m_added) V' = M g - F_rest); extrapolate:
+    the body's (0 held, 1 linear); cone_model: "elastic" (ConeFMU's Solver, shell model,
+    n_modes, rtol) or "rigid" (RigidCone); force: "F" (ConeFMU's output) or "F_body" (M40)."""
+    mass = check_finite_positive("mass", mass, "kg")
+    step = check_finite_positive("step", step, "s")
+    t_end = check_finite_positive("t_end", t_end, "s")
+    _check_choice("scheme", scheme, SCHEMES)
+    _check_choice("force", force, FORCES)
+    _check_choice("cone_model", cone_model, ("elastic", "rigid"))
+    n = int(round(t_end / step))
+    if n < 1 or abs(n * step - t_end) > 1e-9 * t_end:
+        raise ValueError(f"t_end = {t_end!r} s must be a whole number of steps of {step!r} s")
+    side = ElasticCone(cone, n_modes, z0, rtol) if cone_model == "elastic" else \
+        RigidCone(cone, z0)
+    body = RigidBody(mass, g=g, V0=cone.V, z0=-z0, extrapolate=extrapolate)
+    t = np.arange(n + 1) * step
+    V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
+    V[0], z[0], F[0] = body.V, body.z, 0.0
+    bound = V_BOUND_FACTOR * (cone.V + g * t_end)
+    opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
+                g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force)
+    k = 0
+    try:
+        for k in range(n):
+            t0, t1 = t[k], t[k + 1]
+            V_in, out = body.V, side.out                 # Jacobi: both at t_k
+            side.step(t0, t1, V_in)
+            if scheme == "plain":
+                body.step(t0, step, F=out[force])
+            else:
+                F_rest = out[force] - out["m_added"] * out["acc"]
+                body.step(t0, step, F=out[force], m_added=out["m_added"], F_rest=F_rest)
+            V[k + 1], z[k + 1], F[k + 1] = body.V, body.z, side.out["F"]
+            if not (math.isfinite(body.V) and math.isfinite(side.out["F"])):
+                return Coupled(t, V, z, F, DIVERGED, f"non-finite value at t = {t1:.6g} s",
+                               opts)
+            if abs(body.V) > bound:
+                return Coupled(t, V, z, F, DIVERGED,
+                               f"|V| = {abs(body.V):.4g} m/s > {bound:.4g} m/s at t = "
+                               f"{t1:.6g} s", opts)
+    except BREAKDOWNS as exc:
+        return Coupled(t, V, z, F, DIVERGED,
+                       f"{type(exc).__name__} at t = {t[k + 1]:.6g} s: {exc}", opts)
+    except ValueError as exc:       # the body refuses a non-finite input from the cone
+        return Coupled(t, V, z, F, DIVERGED, f"ValueError at t = {t[k + 1]:.6g} s: {exc}",
+                       opts)
+    return Coupled(t, V, z, F, "ok", "", opts)
+
+
+def reference_drop(cone: Cone, mass: float, times, g: float = 9.81, z0: float = 0.0,
+                   cone_model: str = "elastic", n_modes: int = 20,
+                   rtol: float = DEFAULT_RTOL) -> dict:
+    """The monolithic free drop of the same cone and body at the times [s]: V, z, F (arrays).
+    For the rigid toy the rigid model's closed form (model.simulate(model="rigid"))."""
+    times = np.asarray(times, dtype=float)
+    if cone_model == "rigid":
+        res = simulate(cone, 1, t_eval=times, model="rigid", motion=FreeDrop(mass, g=g), z0=z0)
+    else:
+        res = simulate(cone, n_modes, t_eval=times, motion=FreeDrop(mass, g=g), z0=z0,
+                       rtol=rtol)
+    return {"t": times, "V": np.asarray(res.V), "z": np.asarray(res.z), "F": np.asarray(res.F),
+            "t_star": res.t_star}
+
+
+def compare(run: Coupled, ref: dict, t_max: float | None = None, jump_steps: int = 2) -> dict:
+    """Largest differences of a run that did not diverge, over 0 < t <= t_max (all by
+    default): e_V = max |V - V_ref| / max |V_ref|, e_F = max |F - F_ref| / max |F_ref| with
+    the samples within jump_steps communication steps of the reference's t* left out (the
+    force drops there: a sampled difference measures the timing of the drop and the one-step
+    lag of the acceleration the cone is driven with, not the force; e_F_all keeps them)."""
+    if run.diverged:
+        return {"e_V": math.inf, "e_F": math.inf, "e_F_all": math.inf}
+    sel = np.ones(len(run.t), bool) if t_max is None else run.t <= t_max * (1 + 1e-12)
+    eV = np.abs(run.V[sel] - ref["V"][sel]).max() / np.abs(ref["V"][sel]).max()
+    dF = np.abs(run.F - ref["F"])
+    scale = np.abs(ref["F"][sel]).max()
+    keep = sel.copy()
+    if ref.get("t_star") is not None:
+        h = run.t[1] - run.t[0]
+        keep &= np.abs(run.t - ref["t_star"]) > jump_steps * h
+    eF = dF[keep].max() / scale if keep.any() else 0.0
+    return {"e_V": float(eV), "e_F": float(eF), "e_F_all": float(dF[sel].max() / scale)}
