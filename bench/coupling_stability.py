@@ -89,12 +89,6 @@ def libcosim_backend():
 
 
 # ---------------------------------------------------------------------- map
-def classify(run, err) -> str:
-    if run.diverged:
-        return "diverged"
-    return "accurate" if max(err["e_V"], err["e_F"]) <= TOL else "inaccurate"
-
-
 def study(cone_model: str, backend, ratios, divs, schemes) -> dict:
     cone = model.Cone.case1()
     T = cone.T_sc
@@ -115,9 +109,16 @@ def study(cone_model: str, backend, ratios, divs, schemes) -> dict:
                               {"mass": M, "g": G}, step, T_END * T, s)
                 cpu = time.process_time() - c0
                 if ref is None:
-                    ref = cp.reference_drop(cone, M, run.t, g=G, z0=Z0, cone_model=cone_model)
+                    try:
+                        ref = cp.reference_drop(cone, M, run.t, g=G, z0=Z0,
+                                                cone_model=cone_model)
+                    except (ValueError, ArithmeticError) as exc:
+                        print(f"{cone_model} M/m_a(R) = {ratio:g}: no reference ({exc})")
+                        for s2 in schemes:
+                            cells[(s2, ratio, div)] = {"class": "n/a", "reason": str(exc)}
+                        break
                 err = cp.compare(run, ref)
-                cells[(s, ratio, div)] = {"class": classify(run, err), **err,
+                cells[(s, ratio, div)] = {"class": cp.classify(run, err, TOL), **err,
                                           "reason": run.reason, "cpu": cpu}
                 e = cells[(s, ratio, div)]
                 print(f"{cone_model:8s} {s:17s} M/m_a(R) = {ratio:6g}  h = T_sc/{div:<5d} "

@@ -46,7 +46,8 @@ from ..solver import Solver
 from .fidelity import simulate
 
 __all__ = ["SCHEMES", "FORCES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone", "Coupled",
-           "coupled_drop", "reference_drop", "compare", "added_mass_R", "mass_for_ratio"]
+           "coupled_drop", "reference_drop", "compare", "added_mass_R", "mass_for_ratio",
+           "spurious_growth", "classify"]
 
 SCHEMES = ("plain", "corrected")
 FORCES = ("F", "F_body")
@@ -148,15 +149,18 @@ def _check_choice(name, value, allowed):
 def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str = "plain",
                  extrapolate: int = 0, g: float = 9.81, z0: float = 0.0,
                  cone_model: str = "elastic", n_modes: int = 20, rtol: float = DEFAULT_RTOL,
-                 force: str = "F") -> Coupled:
+                 force: str = "F", mass_factor: float = 1.0) -> Coupled:
     """The Jacobi co-simulation of `cone` (speed cone.V at t = 0, vertex z0 [m] above the
     water) and a body of `mass` [kg], communication step `step` [s] up to t_end [s].
 
     scheme: "plain" (the body gets `force`, M V' = M g - F) or "corrected" (it also gets
     m_added and F_rest = force - m_added acc, (M + m_added) V' = M g - F_rest); extrapolate:
     the body's (0 held, 1 linear); cone_model: "elastic" (ConeFMU's Solver, shell model,
-    n_modes, rtol) or "rigid" (RigidCone); force: "F" (ConeFMU's output) or "F_body" (M40)."""
+    n_modes, rtol) or "rigid" (RigidCone); force: "F" (ConeFMU's output) or "F_body" (M40);
+    mass_factor: the corrected body is given m = mass_factor m_added (1: the scheme; other
+    values test (M38), whose spurious root is sqrt(|m_a - m| / (M + m)))."""
     mass = check_finite_positive("mass", mass, "kg")
+    mass_factor = check_finite_positive("mass_factor", mass_factor, "> 0")
     step = check_finite_positive("step", step, "s")
     t_end = check_finite_positive("t_end", t_end, "s")
     _check_choice("scheme", scheme, SCHEMES)
@@ -173,7 +177,8 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     V[0], z[0], F[0] = body.V, body.z, 0.0
     bound = V_BOUND_FACTOR * (cone.V + g * t_end)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
-                g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force)
+                g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
+                mass_factor=mass_factor)
     k = 0
     try:
         for k in range(n):
@@ -183,8 +188,9 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
             if scheme == "plain":
                 body.step(t0, step, F=out[force])
             else:
-                F_rest = out[force] - out["m_added"] * out["acc"]
-                body.step(t0, step, F=out[force], m_added=out["m_added"], F_rest=F_rest)
+                m_hat = mass_factor * out["m_added"]
+                body.step(t0, step, F=out[force], m_added=m_hat,
+                          F_rest=out[force] - m_hat * out["acc"])
             V[k + 1], z[k + 1], F[k + 1] = body.V, body.z, side.out["F"]
             if not (math.isfinite(body.V) and math.isfinite(side.out["F"])):
                 return Coupled(t, V, z, F, DIVERGED, f"non-finite value at t = {t1:.6g} s",
@@ -209,7 +215,11 @@ def reference_drop(cone: Cone, mass: float, times, g: float = 9.81, z0: float = 
     For the rigid toy the rigid model's closed form (model.simulate(model="rigid"))."""
     times = np.asarray(times, dtype=float)
     if cone_model == "rigid":
-        res = simulate(cone, 1, t_eval=times, model="rigid", motion=FreeDrop(mass, g=g), z0=z0)
+        # the toy's body is all frame: a massless shell (FreeDrop refuses a body lighter than
+        # its shell; the rigid model does not depend on the shell otherwise)
+        light = cone.replace(rho_s=1e-6 * cone.rho_s)
+        res = simulate(light, 1, t_eval=times, model="rigid", motion=FreeDrop(mass, g=g),
+                       z0=z0)
     else:
         res = simulate(cone, n_modes, t_eval=times, motion=FreeDrop(mass, g=g), z0=z0,
                        rtol=rtol)
@@ -217,12 +227,20 @@ def reference_drop(cone: Cone, mass: float, times, g: float = 9.81, z0: float = 
             "t_star": res.t_star}
 
 
+def classify(run: Coupled, err: dict, tol: float = 0.01) -> str:
+    """"diverged", "inaccurate" (e_V or e_F of compare() above tol) or "accurate"."""
+    if run.diverged:
+        return DIVERGED
+    return "accurate" if max(err["e_V"], err["e_F"]) <= tol else "inaccurate"
+
+
 def compare(run: Coupled, ref: dict, t_max: float | None = None, jump_steps: int = 2) -> dict:
     """Largest differences of a run that did not diverge, over 0 < t <= t_max (all by
     default): e_V = max |V - V_ref| / max |V_ref|, e_F = max |F - F_ref| / max |F_ref| with
-    the samples within jump_steps communication steps of the reference's t* left out (the
-    force drops there: a sampled difference measures the timing of the drop and the one-step
-    lag of the acceleration the cone is driven with, not the force; e_F_all keeps them)."""
+    the samples from jump_steps steps before the reference's t* to jump_steps + 1 after it
+    left out (the force drops there: a sampled difference measures the timing of the drop
+    and the lag with which the acceleration that drives the cone follows it, not the force;
+    e_F_all keeps them)."""
     if run.diverged:
         return {"e_V": math.inf, "e_F": math.inf, "e_F_all": math.inf}
     sel = np.ones(len(run.t), bool) if t_max is None else run.t <= t_max * (1 + 1e-12)
@@ -232,6 +250,32 @@ def compare(run: Coupled, ref: dict, t_max: float | None = None, jump_steps: int
     keep = sel.copy()
     if ref.get("t_star") is not None:
         h = run.t[1] - run.t[0]
-        keep &= np.abs(run.t - ref["t_star"]) > jump_steps * h
+        dt = run.t - ref["t_star"]
+        keep &= (dt < -jump_steps * h) | (dt > (jump_steps + 1) * h)
     eF = dF[keep].max() / scale if keep.any() else 0.0
     return {"e_V": float(eV), "e_F": float(eF), "e_F_all": float(dF[sel].max() / scale)}
+
+
+def spurious_growth(run: Coupled, t_from: float, t_to: float | None = None) -> float:
+    """Growth per communication step of the exchange's spurious mode over t_from < t <= t_to
+    [s] (to the end or the divergence by default): the second differences of V vanish for
+    a motion of constant acceleration (the rigid cone after t*, (M32)), so whatever they
+    hold is the spurious mode; its envelope (the largest |.| of each 4 steps, the period of
+    the Jacobi mode (M37)) is fitted by exp(n log lambda). Compare with |lambda| =
+    sqrt(m_a / M) (plain, (M37)) or sqrt(|m_a - m| / (M + m)) (corrected, (M38)). NaN if
+    fewer than 4 envelope points stand above rounding."""
+    ok = np.isfinite(run.V)
+    V, t = run.V[ok], run.t[ok]
+    E = np.abs(np.diff(V, 2))
+    tE = t[2:]
+    sel = tE > t_from
+    if t_to is not None:
+        sel &= tE <= t_to
+    E = E[sel]
+    nb = len(E) // 4
+    env = np.array([E[4 * i:4 * i + 4].max() for i in range(nb)])
+    k = 4.0 * np.arange(nb)
+    keep = env > 1e-13 * max(np.abs(V).max(), 1.0)
+    if keep.sum() < 4:
+        return math.nan
+    return float(math.exp(np.polyfit(k[keep], np.log(env[keep]), 1)[0]))

@@ -1,0 +1,157 @@
+"""model.analysis.coupling, the Jacobi master of a partitioned drop test, against the
+stability analysis of docs/coupling.md and the monolithic free drop.
+
+* rigid-cone toy (the added-mass model): the spurious root of the plain exchange has
+  |lambda| = sqrt(m_a / M) (M37) at every step size, so the boundary is M / m_a(R) = 1; the
+  corrected exchange's root is sqrt(|m_a - m| / (M + m)) (M38), zero for m = m_a; the
+  coupling error falls like h (held inputs) and h^2 (extrapolated), measured;
+* the elastic cone (ConeFMU's Solver, stepped as its do_step steps it): at M / m_a(R) = 100
+  the coupled drop equals model.FreeDrop within a coupling error of order 1 when the body
+  gets F_body = F + dP_e/dt (M40); with ConeFMU's F alone it misses P_e / M, the elastic
+  momentum of the reference; at M / m_a(R) = 0.1 the plain exchange is reported inaccurate
+  and the corrected one diverged (the detections, not a crash).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import model
+from model.analysis import coupling as cp
+from model.dynamics.motion import FreeDrop
+
+CASE1 = model.Cone.case1()
+T = CASE1.T_sc
+Z0 = 2e-3
+
+
+def _rigid(ratio, div, scheme, extrapolate=0, t_end=3.0, **kw):
+    M = cp.mass_for_ratio(CASE1, ratio)
+    return cp.coupled_drop(CASE1, M, T / div, t_end * T, scheme, extrapolate, z0=Z0,
+                           cone_model="rigid", **kw), M
+
+
+def _t_star(M):
+    return cp.reference_drop(CASE1, M, [0.0, T], z0=Z0, cone_model="rigid")["t_star"]
+
+
+# ------------------------------------------------------------ (M37): the plain exchange
+@pytest.mark.parametrize("ratio", [0.8, 0.95, 1.05, 1.2])
+@pytest.mark.parametrize("div", [30, 300])
+def test_plain_spurious_root_is_sqrt_ma_over_M_at_every_step(ratio, div):
+    """After t* (m_a = m_a(R) constant) the plain Jacobi exchange's spurious mode grows per
+    step by sqrt(m_a(R) / M) = sqrt(1 / ratio), independently of h: the boundary is 1."""
+    run, M = _rigid(ratio, div, "plain")
+    lam = cp.spurious_growth(run, _t_star(M) + 10 * T / div)
+    assert lam == pytest.approx(math.sqrt(1.0 / ratio), rel=1e-5)
+    assert (lam > 1.0) == (ratio < 1.0)
+
+
+def test_plain_exchange_below_the_boundary_is_reported_diverged_not_raised():
+    run, _ = _rigid(0.1, 100, "plain")
+    assert run.diverged and "|V|" in run.reason
+    assert cp.compare(run, {})["e_V"] == math.inf
+    assert cp.classify(run, cp.compare(run, {})) == "diverged"
+
+
+# ------------------------------------------------------- (M38): the corrected exchange
+@pytest.mark.parametrize("factor", [0.2, 0.5])
+def test_corrected_spurious_root_follows_the_mass_given_to_the_body(factor):
+    """A body given m = factor m_a in place of m_a: lambda^2 = -(m_a - m)/(M + m) (M38),
+    after t*: |lambda| = sqrt((1 - factor) / (ratio + factor)) in units of m_a(R)."""
+    ratio = 0.5
+    run, M = _rigid(ratio, 100, "corrected", mass_factor=factor, t_end=2.0)
+    lam = cp.spurious_growth(run, _t_star(M) + 10 * T / 100)
+    assert lam == pytest.approx(math.sqrt((1 - factor) / (ratio + factor)), rel=1e-5)
+
+
+def test_corrected_exchange_has_no_spurious_mode_and_meets_1_percent_on_V_at_ratio_0_1():
+    """m = m_a: the added-mass loop is gone ((M38), lambda = 0): after t* the second
+    differences of V vanish to rounding. Accuracy at M / m_a(R) = 0.1, h = T_sc/100 against
+    the closed-form rigid free drop (measured, docs/coupling.md): V within 1 % held
+    (5.7e-3) and linear (4.4e-4, second order); F within 5 %, not 1 %: the cone is driven by
+    the slope of its last two inputs, an acceleration 1.5 steps late (3.4e-2)."""
+    run, M = _rigid(0.1, 100, "corrected", extrapolate=1)
+    ts = _t_star(M)
+    after = run.t[2:] > ts + 5 * T / 100
+    assert np.abs(np.diff(run.V, 2)[after]).max() < 1e-12 * CASE1.V
+    ref = cp.reference_drop(CASE1, M, run.t, z0=Z0, cone_model="rigid")
+    err = cp.compare(run, ref)
+    assert err["e_V"] < 1e-3 and 1e-2 < err["e_F"] < 5e-2
+    held, _ = _rigid(0.1, 100, "corrected", extrapolate=0)
+    assert not held.diverged
+    assert 1e-3 < cp.compare(held, ref)["e_V"] < 1e-2
+
+
+@pytest.mark.parametrize("scheme, extrapolate, order", [("plain", 0, 1.0), ("corrected", 0, 1.0),
+                                                        ("plain", 1, 2.0), ("corrected", 1, 2.0)])
+def test_coupling_error_order_at_ratio_100(scheme, extrapolate, order):
+    """M / m_a(R) = 100, before t*: the error on V falls like h with held inputs and like h^2
+    with extrapolated ones (measured 0.99 and 1.99-2.2 between T_sc/50 and T_sc/200)."""
+    errs = []
+    for div in (50, 100, 200):
+        run, M = _rigid(100.0, div, scheme, extrapolate, t_end=0.72)
+        ref = cp.reference_drop(CASE1, M, run.t, z0=Z0, cone_model="rigid")
+        errs.append(cp.compare(run, ref)["e_V"])
+    p = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(p - order) < 0.3), p
+    assert errs[1] < 2e-4
+
+
+# ----------------------------------------------------------------- the elastic cone
+def test_elastic_ratio_100_equals_the_free_drop_within_a_first_order_coupling_error():
+    """ConeFMU's cone with a body of M = 100 m_a(R), given F_body = F + dP_e/dt (M40): V
+    within 1e-3 of model.FreeDrop of the same elastic cone, the error halving with h
+    (measured order 0.98-0.99, T_sc/20 .. T_sc/80, 0 < t < 0.8 T_sc)."""
+    M = cp.mass_for_ratio(CASE1, 100.0)
+    errs = []
+    for div in (20, 40):
+        run = cp.coupled_drop(CASE1, M, T / div, 0.8 * T, "plain", z0=Z0, force="F_body")
+        ref = cp.reference_drop(CASE1, M, run.t, z0=Z0)
+        errs.append(cp.compare(run, ref))
+    order = math.log2(errs[0]["e_V"] / errs[1]["e_V"])
+    assert 0.75 < order < 1.25
+    assert errs[1]["e_V"] < 1e-3 and errs[1]["e_F"] < 1e-3
+
+
+def test_elastic_force_alone_misses_the_elastic_momentum():
+    """With ConeFMU's F (no dP_e/dt) the body's momentum M V lacks the shell's elastic
+    momentum P_e of the reference (M34, M40): the run given F and the run given F_body differ
+    by P_e / M, P_e taken from the monolithic run (M18). M / m_a(R) = 10, T_sc/40: measured
+    to 4 % of max |P_e| / M (1.2e-2 m/s)."""
+    M = cp.mass_for_ratio(CASE1, 10.0)
+    with_F = cp.coupled_drop(CASE1, M, T / 40, 1.0 * T, "plain", z0=Z0)
+    with_F_body = cp.coupled_drop(CASE1, M, T / 40, 1.0 * T, "plain", z0=Z0, force="F_body")
+    res = model.simulate(CASE1, 20, t_eval=with_F.t, motion=FreeDrop(M, g=9.81), z0=Z0)
+    expected = res.P_e / M
+    assert np.abs(expected).max() > 1e-3 * CASE1.V             # the effect is there
+    gap = with_F.V - with_F_body.V
+    assert np.abs(gap - expected).max() < 0.1 * np.abs(expected).max()
+
+
+def test_elastic_ratio_0_1_plain_is_reported_inaccurate_and_corrected_diverged():
+    """M / m_a(R) = 0.1, T_sc/100 (measured, docs/coupling.md): the plain exchange of F is
+    stable (the elastic cone's F hardly answers the body's acceleration, (M41)) but misses
+    V by P_e / M (5 % by t = T_sc); the correction with m_added = 4 rho a^3 / 3 removes an
+    added-mass force that F does not contain and diverges (a Wagner breakdown, caught)."""
+    M = cp.mass_for_ratio(CASE1, 0.1)
+    plain = cp.coupled_drop(CASE1, M, T / 100, 1.0 * T, "plain", z0=Z0)
+    ref = cp.reference_drop(CASE1, M, plain.t, z0=Z0)
+    err = cp.compare(plain, ref)
+    assert cp.classify(plain, err) == "inaccurate" and 0.02 < err["e_V"] < 0.1
+    corrected = cp.coupled_drop(CASE1, M, T / 100, 3.0 * T, "corrected", z0=Z0)
+    assert corrected.diverged and "WagnerBreakdown" in corrected.reason
+
+
+def test_bad_arguments_name_the_parameter():
+    with pytest.raises(ValueError, match="scheme"):
+        cp.coupled_drop(CASE1, 5.0, T / 10, T, "implicit")
+    with pytest.raises(ValueError, match="t_end"):
+        cp.coupled_drop(CASE1, 5.0, T / 10, 1.05 * T)
+    with pytest.raises(ValueError, match="mass"):
+        cp.coupled_drop(CASE1, -1.0, T / 10, T)
+    with pytest.raises(ValueError, match="force"):
+        cp.coupled_drop(CASE1, 5.0, T / 10, T, force="P")
