@@ -25,8 +25,14 @@ V0, the cone's zeros (F = m_added = F_rest = 0).
 `coupled_drop` runs it, `reference_drop` is the monolithic model.FreeDrop of the same cone
 (model.simulate), `compare` measures the difference. "Diverged" (DIVERGED) is: a breakdown
 error of the model (WagnerBreakdown, SolverError, MotionError, any ArithmeticError), a
-non-finite value, or |V| > V_BOUND_FACTOR (V0 + g t_end): no body pushed up by the water
-can fall faster than twice its free fall.
+non-finite value, or a speed the monolithic system cannot reach,
+
+    |V(t)| > V_BOUND_FACTOR sqrt(M / (M - M_s)) (V0 + g t):
+
+the water only takes energy (M36), so the kinetic energy of the frame (mass M - M_s, the
+shell M_s = rho_s h pi R^2 moving with it or not) stays below the body's initial energy plus
+the work of gravity, 1/2 M (V0 + g t)^2 at most; V_BOUND_FACTOR = 1.05 allows for the
+shell's weight term of (M36). For the rigid toy M_s = 0.
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ __all__ = ["SCHEMES", "FORCES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone", "C
 
 SCHEMES = ("plain", "corrected")
 FORCES = ("F", "F_body")
-V_BOUND_FACTOR = 2.0
+V_BOUND_FACTOR = 1.05
 BREAKDOWNS = (ArithmeticError, MotionError)     # WagnerBreakdown, SolverError are Arithmetic
 
 
@@ -175,7 +181,10 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     t = np.arange(n + 1) * step
     V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     V[0], z[0], F[0] = body.V, body.z, 0.0
-    bound = V_BOUND_FACTOR * (cone.V + g * t_end)
+    m_s = cone.rho_s * cone.h * math.pi * cone.R**2 if cone_model == "elastic" else 0.0
+    if mass <= m_s:
+        raise ValueError(f"mass = {mass!r} kg must exceed the shell's mass {m_s:.6g} kg")
+    bound = V_BOUND_FACTOR * math.sqrt(mass / (mass - m_s))
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
                 mass_factor=mass_factor)
@@ -195,10 +204,11 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
             if not (math.isfinite(body.V) and math.isfinite(side.out["F"])):
                 return Coupled(t, V, z, F, DIVERGED, f"non-finite value at t = {t1:.6g} s",
                                opts)
-            if abs(body.V) > bound:
+            limit = bound * (cone.V + g * t1)
+            if abs(body.V) > limit:
                 return Coupled(t, V, z, F, DIVERGED,
-                               f"|V| = {abs(body.V):.4g} m/s > {bound:.4g} m/s at t = "
-                               f"{t1:.6g} s", opts)
+                               f"|V| = {abs(body.V):.4g} m/s > {limit:.4g} m/s at t = "
+                               f"{t1:.6g} s (energy bound)", opts)
     except BREAKDOWNS as exc:
         return Coupled(t, V, z, F, DIVERGED,
                        f"{type(exc).__name__} at t = {t[k + 1]:.6g} s: {exc}", opts)
