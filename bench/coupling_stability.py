@@ -185,6 +185,8 @@ def main(argv=None) -> int:
     ap.add_argument("--figure", type=Path, default=None,
                     help="where to write the map (default: docs/figures/"
                          "coupling_stability.png unless --quick)")
+    ap.add_argument("--cells", type=Path, default=None,
+                    help="write every cell (class, errors, reason, CPU) to this JSON file")
     args = ap.parse_args(argv)
     runner, why = libcosim_backend()
     if args.backend == "libcosim" and runner is None:
@@ -225,10 +227,23 @@ def main(argv=None) -> int:
     cands = [r for r in (head["min_mass_ratio_stable_corrected_held"],
                          head["min_mass_ratio_stable_corrected_linear"]) if r is not None]
     summary["min_mass_ratio_stable_corrected"] = min(cands) if cands else None
-    errs = [head[f"{n}_error_at_ratio_0.1"] for n in ("corrected_held", "corrected_linear")]
-    errs = [e for e in errs if e["e_V"] is not None]
-    summary["corrected_error_at_ratio_0.1"] = (min(errs, key=lambda e: max(e["e_V"], e["e_F"]))
-                                               if errs else None)
+    errs = [dict(head[f"{n}_error_at_ratio_0.1"], scheme=n)
+            for n in ("corrected_held", "corrected_linear")]
+    finite_errs = [e for e in errs if e["e_V"] is not None]
+    summary["corrected_error_at_ratio_0.1"] = (
+        min(finite_errs, key=lambda e: max(e["e_V"], e["e_F"])) if finite_errs else errs[0])
+    if "rigid" in summary and summary["headline_cone"] != "rigid":
+        r = summary["rigid"]
+        summary["rigid_min_mass_ratio_stable_plain"] = r["min_mass_ratio_stable_plain"]
+        summary["rigid_corrected_linear_error_at_ratio_0.1"] = \
+            r["corrected_linear_error_at_ratio_0.1"]
+    if args.cells is not None:
+        rows = [{"cone": cm, "scheme": k[0], "ratio": k[1], "div": k[2],
+                 **{f: (finite(v[f]) if isinstance(v.get(f), float) else v.get(f))
+                    for f in ("class", "e_V", "e_F", "e_F_all", "reason", "cpu")}}
+                for cm, (cells, _, _) in results.items() for k, v in cells.items()]
+        args.cells.write_text(json.dumps(rows, indent=0))
+        print(f"cells: {args.cells}")
     fig_path = args.figure
     if fig_path is None and not args.quick:
         fig_path = ROOT / "docs" / "figures" / "coupling_stability.png"
