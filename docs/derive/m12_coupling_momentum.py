@@ -6,10 +6,12 @@ with P = P_f + P_e (fluid and elastic momentum, M.11.2, M18), dV_c its input's c
 m_added = m_i, the instantaneous response of P to the frame's speed at fixed state (M41):
     m_i = rho R^3 [4 a^3 / 3 + 2 pi f.u - (2 pi / gamma) P.u],  u = M^-1 (P - gamma f),
 about -0.96 M_s (the shell's mass less its clamped-mode residue). The body is RigidBody,
-(M + m_i) V' = M g - F_rest (its check m_added >= 0 lifted here: M + m_i > 0 for M > M_s).
+(M + m_i) V' = M g - F_rest (its check m_added >= 0 and its floor lifted here).
 With m_i scaled by `scale` (argv[3]; 0: no correction). Jacobi, z0 = 2 mm, 0 < t <= 3 T_sc.
+argv[4] = "force": the same correction in force form, F_rest = F_body - m_i acc with the
+step-end F_body = F + dP_e/dt (M40), as the toy docs/derive/m08 did ("corrected, m = (M41)").
 
-    python m12_coupling_momentum.py 0.1,100 100,30 1.0
+    python m12_coupling_momentum.py 0.1,100 100,30 1.0 [impulse|force]
 """
 
 import math
@@ -25,11 +27,14 @@ from model.analysis import coupling as C                    # noqa: E402
 from model.dynamics import body as B                        # noqa: E402
 from model.dynamics.body import RigidBody                   # noqa: E402
 
+# a negative m_added: lift RigidBody's input check and its floor (M + m_i > 0 for M > M_s)
 B.RigidBody._inputs = lambda self, F, m, Fr: (F if Fr is None else float(Fr), float(m))
+B.RigidBody.m_added_floor = -math.inf
 cone = model.Cone.case1()
 T, Z0 = cone.T_sc, 2e-3
 RR3 = cone.rho * cone.R**3
 SCALE = float(sys.argv[3]) if len(sys.argv) > 3 else 1.0
+FORM = sys.argv[4] if len(sys.argv) > 4 else "impulse"
 
 
 class ImpulseCone(C.ElasticCone):
@@ -56,6 +61,8 @@ class ImpulseCone(C.ElasticCone):
         m_i *= SCALE
         P0, V0c = self.prev if self.prev is not None else (0.0, V_in)
         F_rest = (P_tot - P0 - m_i * (sn.V - V0c)) / (t1 - t0)
+        if FORM == "force":
+            F_rest = sn.F + self._c_pe * float(s.system.P @ sn.bddot) - m_i * sn.acc
         self.prev = (P_tot, sn.V)
         self.out = {"F": sn.F, "m_added": m_i, "acc": sn.acc, "F_rest": F_rest}
         return self.out

@@ -46,6 +46,11 @@ class RigidBody:
     [m/s], z0 the vertex's depth at t = 0 [m] (negative: above the water). Attributes V, z,
     acc (dV/dt at the start of the step to come, from the inputs last given) and t."""
 
+    # An extrapolated m_added is clipped at this floor (a linear extrapolation may cross 0;
+    # an added mass is not negative). docs/derive/m12_coupling_momentum.py lowers it (and
+    # the input check) to study an instantaneous effective mass, which is negative.
+    m_added_floor = 0.0
+
     def __init__(self, mass: float, g: float = 9.81, V0: float = 0.0, z0: float = 0.0,
                  extrapolate: int = 0):
         self.mass = check_finite_positive("mass", mass, "kg")
@@ -93,13 +98,14 @@ class RigidBody:
             t1, Fr1, m1 = self._last
             dFr, dm = (Fr - Fr1) / (t - t1), (m - m1) / (t - t1)
         s = _GX * dt
-        m_s = np.maximum(m + dm * s, 0.0)
+        m_s = np.maximum(m + dm * s, self.m_added_floor)
         acc_s = (self.mass * self.g - (Fr + dFr * s)) / (self.mass + m_s)
         dV = dt * float(_GW @ acc_s)
         dz = self.V * dt + dt * float(_GW @ ((dt - s) * acc_s))
         self._last = (t, Fr, m)
         self.t, self.V, self.z = t + dt, self.V + dV, self.z + dz
-        self.acc = (self.mass * self.g - (Fr + dFr * dt)) / (self.mass + max(m + dm * dt, 0.0))
+        m_end = max(m + dm * dt, self.m_added_floor)
+        self.acc = (self.mass * self.g - (Fr + dFr * dt)) / (self.mass + m_end)
 
     def get_state(self) -> dict:
         """The body's state as plain data (floats, None): set_state restores it."""
