@@ -142,6 +142,46 @@ def min_stable_ratio(cells, scheme, ratios, div):
     return best
 
 
+def load_cells(path: Path) -> dict:
+    """{cone: (cells, ratios, divs)} from a --cells file (None errors: diverged, inf)."""
+    out = {}
+    for row in json.loads(path.read_text()):
+        cells, ratios, divs = out.setdefault(row["cone"], ({}, set(), set()))
+        cell = {k: row.get(k) for k in ("class", "e_V", "e_F", "e_F_all", "reason", "cpu")}
+        for k in ("e_V", "e_F", "e_F_all"):
+            if cell[k] is None and cell["class"] != "n/a":
+                cell[k] = math.inf
+        cells[(row["scheme"], row["ratio"], row["div"])] = cell
+        ratios.add(row["ratio"])
+        divs.add(row["div"])
+    return {cm: (c, tuple(sorted(r)), tuple(sorted(d, reverse=True)))
+            for cm, (c, r, d) in out.items()}
+
+
+def markdown(cone_model, cells, ratios, divs) -> str:
+    """One table per scheme: rows the steps, columns the ratios; a cell is D (diverged), or
+    the larger of e_V and e_F, bold when within TOL."""
+    lines = []
+    for s in SCHEMES_OF[cone_model]:
+        lines.append(f"\n{cone_model} cone, {s}: max(e_V, e_F), D diverged, bold within "
+                     f"{TOL:g}\n")
+        lines.append("| h \\ M/m_a(R) | " + " | ".join(f"{r:g}" for r in ratios) + " |")
+        lines.append("|---" * (len(ratios) + 1) + "|")
+        for d in divs:
+            row = []
+            for r in ratios:
+                c = cells.get((s, r, d), {"class": "n/a"})
+                if c["class"] == "n/a":
+                    row.append("n/a")
+                elif c["class"] == "diverged":
+                    row.append("D")
+                else:
+                    e = max(c["e_V"], c["e_F"])
+                    row.append(f"**{e:.1e}**" if c["class"] == "accurate" else f"{e:.1e}")
+            lines.append(f"| T_sc/{d} | " + " | ".join(row) + " |")
+    return "\n".join(lines)
+
+
 def finite(x):
     return None if x is None or not math.isfinite(x) else x
 
@@ -187,6 +227,8 @@ def main(argv=None) -> int:
                          "coupling_stability.png unless --quick)")
     ap.add_argument("--cells", type=Path, default=None,
                     help="write every cell (class, errors, reason, CPU) to this JSON file")
+    ap.add_argument("--from-cells", type=Path, default=None,
+                    help="no runs: the summary, tables and figure of a --cells file")
     args = ap.parse_args(argv)
     runner, why = libcosim_backend()
     if args.backend == "libcosim" and runner is None:
@@ -201,12 +243,19 @@ def main(argv=None) -> int:
     models = ("rigid", "elastic") if args.cone == "both" else (args.cone,)
     results, summary = {}, {"backend": "python", "ecco": None, "t_end_T_sc": T_END,
                             "z0": Z0, "tol": TOL}
+    loaded = load_cells(args.from_cells) if args.from_cells is not None else {}
+    if loaded:
+        models = tuple(cm for cm in ("rigid", "elastic") if cm in loaded)
     for cm in models:
         ratios = QUICK_RATIOS[cm] if args.quick else RATIOS[cm]
         divs = QUICK_DIVS[cm] if args.quick else DIVS
         schemes = SCHEMES_OF[cm]
-        cells = study(cm, backend, ratios, divs, schemes)
+        if loaded:
+            cells, ratios, divs = loaded[cm]
+        else:
+            cells = study(cm, backend, ratios, divs, schemes)
         results[cm] = (cells, ratios, divs)
+        print(markdown(cm, cells, ratios, divs))
         s = {}
         for name in schemes:
             s[f"min_mass_ratio_stable_{name}"] = min_stable_ratio(cells, name, ratios, 100)

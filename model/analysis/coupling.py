@@ -244,13 +244,15 @@ def classify(run: Coupled, err: dict, tol: float = 0.01) -> str:
     return "accurate" if max(err["e_V"], err["e_F"]) <= tol else "inaccurate"
 
 
-def compare(run: Coupled, ref: dict, t_max: float | None = None, jump_steps: int = 2) -> dict:
+def compare(run: Coupled, ref: dict, t_max: float | None = None, before: int = 2,
+            after: int = 4) -> dict:
     """Largest differences of a run that did not diverge, over 0 < t <= t_max (all by
     default): e_V = max |V - V_ref| / max |V_ref|, e_F = max |F - F_ref| / max |F_ref| with
-    the samples from jump_steps steps before the reference's t* to jump_steps + 1 after it
-    left out (the force drops there: a sampled difference measures the timing of the drop
-    and the lag with which the acceleration that drives the cone follows it, not the force;
-    e_F_all keeps them)."""
+    the samples from `before` steps before the reference's t* to `after` steps after it
+    left out: the force drops there, and a sampled difference measures the timing of the
+    drop and the exchange's answer to it, not the force: the body learns of the drop one
+    step late, the cone of the body's new acceleration one step later, through the slope of
+    its last two inputs (4 steps). e_F_all keeps them."""
     if run.diverged:
         return {"e_V": math.inf, "e_F": math.inf, "e_F_all": math.inf}
     sel = np.ones(len(run.t), bool) if t_max is None else run.t <= t_max * (1 + 1e-12)
@@ -261,7 +263,7 @@ def compare(run: Coupled, ref: dict, t_max: float | None = None, jump_steps: int
     if ref.get("t_star") is not None:
         h = run.t[1] - run.t[0]
         dt = run.t - ref["t_star"]
-        keep &= (dt < -jump_steps * h) | (dt > (jump_steps + 1) * h)
+        keep &= (dt < -before * h) | (dt > after * h)
     eF = dF[keep].max() / scale if keep.any() else 0.0
     return {"e_V": float(eV), "e_F": float(eF), "e_F_all": float(dF[sel].max() / scale)}
 
