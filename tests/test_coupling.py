@@ -50,6 +50,14 @@ def test_plain_spurious_root_is_sqrt_ma_over_M_at_every_step(ratio, div):
     assert (lam > 1.0) == (ratio < 1.0)
 
 
+@pytest.mark.parametrize("div", [100, 300])
+def test_measured_boundary_of_a_whole_drop_is_the_predicted_one(div):
+    """Over a whole drop (3 T_sc) the plain exchange diverges just below M / m_a(R) = 1 and
+    not just above it, at T_sc/100 and T_sc/300."""
+    assert _rigid(0.9, div, "plain")[0].diverged
+    assert not _rigid(1.05, div, "plain")[0].diverged
+
+
 def test_plain_exchange_below_the_boundary_is_reported_diverged_not_raised():
     run, _ = _rigid(0.1, 100, "plain")
     assert run.diverged and "|V|" in run.reason
