@@ -14,7 +14,12 @@ stability analysis of docs/coupling.md and the monolithic free drop.
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,6 +28,7 @@ import model
 from model.analysis import coupling as cp
 from model.dynamics.motion import FreeDrop
 
+ROOT = Path(__file__).resolve().parents[1]
 CASE1 = model.Cone.case1()
 T = CASE1.T_sc
 Z0 = 2e-3
@@ -163,3 +169,24 @@ def test_bad_arguments_name_the_parameter():
         cp.coupled_drop(CASE1, -1.0, T / 10, T)
     with pytest.raises(ValueError, match="force"):
         cp.coupled_drop(CASE1, 5.0, T / 10, T, force="P")
+
+
+def test_bench_quick_prints_the_summary():
+    """bench/coupling_stability.py --quick (the rigid toy here; the elastic cone's cells are
+    the tests above) ends with the SUMMARY line and its keys; the plain exchange's stable
+    ratios at T_sc/100 start above the predicted boundary 1, the corrected one's at 0.1."""
+    env = dict(os.environ, MPLBACKEND="Agg")
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "coupling_stability.py"),
+                           "--quick", "--cone", "rigid"], capture_output=True, text=True,
+                          env=env, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    last = proc.stdout.strip().splitlines()[-1]
+    assert last.startswith("SUMMARY ")
+    summary = json.loads(last[len("SUMMARY "):])
+    for key in ("min_mass_ratio_stable_plain", "min_mass_ratio_stable_corrected",
+                "corrected_error_at_ratio_0.1", "backend"):
+        assert key in summary
+    assert summary["backend"] == "python" and summary["ecco"] is None
+    assert summary["min_mass_ratio_stable_plain"] == 1.2          # grid 0.1, 0.5, 0.9, 1.2
+    assert summary["min_mass_ratio_stable_corrected"] == 0.1
+    assert summary["corrected_error_at_ratio_0.1"]["e_V"] < 1e-2
