@@ -194,10 +194,16 @@ def figure(results: dict, path: Path) -> None:
 
     colour = {"n/a": 0, "diverged": 1, "inaccurate": 2, "accurate": 3}
     cmap = ListedColormap(["#dddddd", "#d62728", "#ff9f0e", "#2ca02c"])
-    rows = [(cm, s) for cm in ("rigid", "elastic") if cm in results
-            for s in SCHEMES_OF[cm]]
-    fig, axes = plt.subplots(1, len(rows), figsize=(3.1 * len(rows), 3.6), squeeze=False)
-    for ax, (cm, s) in zip(axes[0], rows, strict=True):
+    models = [cm for cm in ("rigid", "elastic") if cm in results]
+    ncol = max(len(SCHEMES_OF[cm]) for cm in models)
+    fig, axes = plt.subplots(len(models), ncol, figsize=(3.2 * ncol, 3.3 * len(models) + 0.6),
+                             squeeze=False)
+    for ax in axes.flat:
+        ax.set_visible(False)
+    panels = [(axes[i][j], cm, s) for i, cm in enumerate(models)
+              for j, s in enumerate(SCHEMES_OF[cm])]
+    for ax, cm, s in panels:
+        ax.set_visible(True)
         cells, ratios, divs = results[cm]
         grid = [[colour[cells[(s, r, d)]["class"]] for r in ratios] for d in divs]
         ax.imshow(grid, cmap=cmap, vmin=0, vmax=3, aspect="auto", origin="lower")
@@ -206,12 +212,13 @@ def figure(results: dict, path: Path) -> None:
         ax.set_yticks(range(len(divs)), [f"T/{d}" for d in divs], fontsize=7)
         ax.set_title(f"{cm}: {s}", fontsize=8)
         ax.set_xlabel("M / m_a(R)", fontsize=7)
-    axes[0][0].set_ylabel("communication step (T = T_sc)", fontsize=7)
+    for row in axes:
+        row[0].set_ylabel("communication step (T = T_sc)", fontsize=7)
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(4)]
     fig.legend(handles, list(colour), loc="lower center", ncol=4, fontsize=8)
     fig.suptitle("Jacobi exchange of a coupled drop (case 1, 0 < t <= 3 T_sc): diverged / "
                  "> 1 % on V or F / within 1 %", fontsize=9)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
+    fig.tight_layout(rect=(0, 0.05, 1, 0.96))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     print(f"figure: {path}")
