@@ -46,7 +46,7 @@ def _t_star(M):
 
 # ------------------------------------------------------------ (M37): the plain exchange
 @pytest.mark.parametrize("ratio", [0.8, 0.95, 1.05, 1.2])
-@pytest.mark.parametrize("div", [30, 300])
+@pytest.mark.parametrize("div", [30, 100, 300])
 def test_plain_spurious_root_is_sqrt_ma_over_M_at_every_step(ratio, div):
     """After t* (m_a = m_a(R) constant) the plain Jacobi exchange's spurious mode grows per
     step by sqrt(m_a(R) / M) = sqrt(1 / ratio), independently of h: the boundary is 1."""
