@@ -92,11 +92,15 @@ class ElasticCone:
         return self.out
 
 
+_NO_MODES = np.zeros(1)
+
+
 class RigidCone:
     """The rigid-cone toy: the same input handling as InputSpeed (V linear over the step with
     the slope of the last two inputs, held over the first), z integrated exactly, then
-    a = 4 z / pi (1 once wetted), m_a = 4 a^3 / 3, F = m_a v' + 4 a^2 a' v with a' = 4 v / pi
-    before full wetting, all in the paper's scales (rigid_wetted_radius, added_mass)."""
+    a = 4 z / pi (1 once wetted), m_a = 4 a^3 / 3, F = 2 pi a B + m_a v' with
+    B = (2/pi) a a' v and a' = 4 v / pi before full wetting, all in the paper's scales
+    (loads.rigid_wetted_radius, added_mass, singular_coefficient, force)."""
 
     def __init__(self, cone: Cone, z0: float = 0.0):
         self.cone = cone
@@ -117,7 +121,8 @@ class RigidCone:
         a = float(loads.rigid_wetted_radius(depth))
         m = float(loads.added_mass(a))
         adot = loads.RIGID_ADOT * v1 if 0.0 < a < 1.0 else 0.0
-        F = m * slope + 4 * a * a * adot * v1
+        B = loads.singular_coefficient(a, adot, v1)                  # (3.40), b = 0
+        F = float(loads.force(a, B, _NO_MODES, _NO_MODES, slope))     # (M12): + m_a v'
         m_kg, acc = m * c.rho * c.R**3, slope * V0 / T
         F_N = F * c.F_scale
         self.out = {"F": F_N, "m_added": m_kg, "acc": acc, "F_rest": F_N - m_kg * acc,
