@@ -100,6 +100,19 @@ def test_corrected_exchange_has_no_spurious_mode_and_meets_1_percent_on_V_at_rat
     assert 1e-3 < cp.compare(held, ref)["e_V"] < 1e-2
 
 
+def test_corrected_held_force_error_falls_like_h_at_ratio_0_1():
+    """F of the held corrected scheme at M / m_a(R) = 0.1 against the closed form, the
+    exchange's 4-step answer to the force drop at t* left out (compare): first order,
+    1.5e-2 at T_sc/300, 4.6e-3 at T_sc/1000 (with 3 steps left out both are 0.17)."""
+    errs = []
+    for div in (300, 1000):
+        run, M = _rigid(0.1, div, "corrected")
+        ref = cp.reference_drop(CASE1, M, run.t, z0=Z0, cone_model="rigid")
+        errs.append(cp.compare(run, ref)["e_F"])
+    assert errs[1] < 1e-2
+    assert math.log(errs[0] / errs[1]) / math.log(1000 / 300) == pytest.approx(1.0, abs=0.25)
+
+
 @pytest.mark.parametrize("scheme, extrapolate, order", [("plain", 0, 1.0), ("corrected", 0, 1.0),
                                                         ("plain", 1, 2.0), ("corrected", 1, 2.0)])
 def test_coupling_error_order_at_ratio_100(scheme, extrapolate, order):
