@@ -9,9 +9,11 @@ about -0.96 M_s (the shell's mass less its clamped-mode residue). The body is Ri
 (M + m_i) V' = M g - F_rest (its check m_added >= 0 and its floor lifted here).
 With m_i scaled by `scale` (argv[3]; 0: no correction). Jacobi, z0 = 2 mm, 0 < t <= 3 T_sc.
 argv[4] = "force": the same correction in force form, F_rest = F_body - m_i acc with the
-step-end F_body = F + dP_e/dt (M40), as the toy docs/derive/m08 did ("corrected, m = (M41)").
+step-end F_body = F + dP_e/dt (M40), as the toy docs/derive/m08 did ("corrected, m = (M41)");
+"jacobian": force form with m = h dF_body(t1)/dV_in, the cone's measured one-step response
+to its input (one more step from a saved state per step: an interface Jacobian).
 
-    python m12_coupling_momentum.py 0.1,100 100,30 1.0 [impulse|force]
+    python m12_coupling_momentum.py 0.1,100 100,30 1.0 [impulse|force|jacobian]
 """
 
 import math
@@ -46,6 +48,8 @@ class ImpulseCone(C.ElasticCone):
 
     def step(self, t0, t1, V_in):
         s = self.solver
+        if FORM == "jacobian":
+            return self.jacobian_step(t0, t1, V_in)
         s.motion.extend(t0, t1, V_in)
         st = s.states(np.array([t1]))                 # advance_to(t1) is st[0]
         sn, d = st[0], st.dimless
@@ -65,6 +69,22 @@ class ImpulseCone(C.ElasticCone):
             F_rest = sn.F + self._c_pe * float(s.system.P @ sn.bddot) - m_i * sn.acc
         self.prev = (P_tot, sn.V)
         self.out = {"F": sn.F, "m_added": m_i, "acc": sn.acc, "F_rest": F_rest}
+        return self.out
+
+
+    def jacobian_step(self, t0, t1, V_in):
+        s, m = self.solver, 0.0
+        if s.motion.t_contact is not None:
+            saved, dV = s.get_state(), 1e-6 * cone.V
+            s.motion.extend(t0, t1, V_in + dV)
+            sp = s.advance_to(t1)
+            F_up = sp.F + self._c_pe * float(s.system.P @ sp.bddot)
+            s.set_state(saved)
+            out = C.ElasticCone.step(self, t0, t1, V_in)
+            m = SCALE * (F_up - out["F_body"]) / dV * (t1 - t0)
+        else:
+            out = C.ElasticCone.step(self, t0, t1, V_in)
+        self.out = dict(out, m_added=m, F_rest=out["F_body"] - m * out["acc"])
         return self.out
 
 
