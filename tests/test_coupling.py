@@ -203,3 +203,43 @@ def test_bench_quick_prints_the_summary():
     assert summary["min_mass_ratio_stable_plain"] == 1.2          # grid 0.1, 0.5, 0.9, 1.2
     assert summary["min_mass_ratio_stable_corrected"] == 0.1
     assert summary["corrected_error_at_ratio_0.1"]["e_V"] < 1e-2
+
+
+def test_from_histories_applies_the_divergence_criterion_of_coupled_drop():
+    """Another master's histories (t > 0, as conefmu.cosim's CoupledRun gives them) are
+    classified as coupled_drop classifies its own: the rigid toy's plain exchange at ratio
+    0.5 leaves the energy bound at the same step with the same reason; a run that stops
+    early is diverged, its arrays padded with NaN to t_end; an accurate one stays ok."""
+    T = CASE1.T_sc
+    for ratio, status in ((0.5, "diverged"), (100.0, "ok")):
+        M = cp.mass_for_ratio(CASE1, ratio)
+        run = cp.coupled_drop(CASE1, M, T / 100, 3 * T, "plain", z0=2e-3, cone_model="rigid")
+        assert run.status == status
+        ok = np.isfinite(run.V)
+        other = cp.from_histories(CASE1, M, run.t[ok][1:], run.V[ok][1:], run.z[ok][1:],
+                                  run.F[ok][1:], z0=2e-3, t_end=3 * T, cone_model="rigid")
+        assert other.status == status and other.reason == run.reason
+        assert len(other.t) == len(run.t)
+        np.testing.assert_array_equal(np.isfinite(other.V), ok)
+    M = cp.mass_for_ratio(CASE1, 100.0)
+    run = cp.coupled_drop(CASE1, M, T / 100, 3 * T, "plain", z0=2e-3, cone_model="rigid")
+    short = cp.from_histories(CASE1, M, run.t[1:50], run.V[1:50], run.z[1:50], run.F[1:50],
+                              z0=2e-3, stopped="a step failed", t_end=3 * T,
+                              cone_model="rigid")
+    assert short.diverged and short.reason == "a step failed" and len(short.t) == 301
+    assert np.isnan(short.V[50:]).all() and short.V[0] == CASE1.V and short.z[0] == -2e-3
+
+
+def test_from_histories_speed_bound_is_the_energy_bound():
+    """|V| just above 1.05 sqrt(M / (M - M_s)) (V0 + g t) (M_s = rho_s h pi R^2, the shell)
+    is diverged at that point, just below it is not."""
+    M = 0.5
+    m_s = CASE1.rho_s * CASE1.h * math.pi * CASE1.R**2
+    t = np.array([1e-4, 2e-4, 3e-4])
+    limit = 1.05 * math.sqrt(M / (M - m_s)) * (CASE1.V + 9.81 * t[1])
+    for factor, status in ((1 + 1e-6, "diverged"), (1 - 1e-6, "ok")):
+        V = np.array([CASE1.V, factor * limit, CASE1.V])
+        run = cp.from_histories(CASE1, M, t, V, np.zeros(3), np.zeros(3), g=9.81)
+        assert run.status == status, run.reason
+        if status == "diverged":
+            assert "energy bound" in run.reason and np.isnan(run.V[3])

@@ -52,7 +52,8 @@ from ..solver import Solver
 from .fidelity import simulate
 
 __all__ = ["SCHEMES", "FORCES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone", "Coupled",
-           "coupled_drop", "reference_drop", "compare", "added_mass_R", "mass_for_ratio",
+           "coupled_drop", "from_histories", "speed_bound", "reference_drop", "compare",
+           "added_mass_R", "mass_for_ratio",
            "spurious_growth", "classify"]
 
 SCHEMES = ("plain", "corrected")
@@ -186,10 +187,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     t = np.arange(n + 1) * step
     V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     V[0], z[0], F[0] = body.V, body.z, 0.0
-    m_s = cone.rho_s * cone.h * math.pi * cone.R**2 if cone_model == "elastic" else 0.0
-    if mass <= m_s:
-        raise ValueError(f"mass = {mass!r} kg must exceed the shell's mass {m_s:.6g} kg")
-    bound = V_BOUND_FACTOR * math.sqrt(mass / (mass - m_s))
+    bound = speed_bound(cone, mass, cone_model)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
                 mass_factor=mass_factor)
@@ -221,6 +219,53 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
         return Coupled(t, V, z, F, DIVERGED, f"ValueError at t = {t[k + 1]:.6g} s: {exc}",
                        opts)
     return Coupled(t, V, z, F, "ok", "", opts)
+
+
+def speed_bound(cone: Cone, mass: float, cone_model: str = "elastic") -> float:
+    """V_BOUND_FACTOR sqrt(M / (M - M_s)): |V(t)| above this times (V0 + g t) is a speed
+    the monolithic system cannot reach (the module docstring); M_s = 0 for the rigid toy."""
+    m_s = cone.rho_s * cone.h * math.pi * cone.R**2 if cone_model == "elastic" else 0.0
+    if mass <= m_s:
+        raise ValueError(f"mass = {mass!r} kg must exceed the shell's mass {m_s:.6g} kg")
+    return V_BOUND_FACTOR * math.sqrt(mass / (mass - m_s))
+
+
+def from_histories(cone: Cone, mass: float, t, V, z, F, g: float = 9.81, z0: float = 0.0,
+                   stopped: str = "", t_end: float | None = None,
+                   cone_model: str = "elastic", options: dict | None = None) -> Coupled:
+    """A Coupled from another master's histories at its communication points t [s] after
+    t = 0 (e.g. conefmu.cosim's CoupledRun): the initial point (0, V0, -z0, F = 0) put in
+    front, classified with coupled_drop's criterion (a non-finite value, the speed bound
+    speed_bound, or `stopped`: why the master ended the run early, e.g. a discarded step);
+    if t_end is given and the run ends before it, the rest is NaN on the fixed grid of its
+    first step (a fixed-step run) and the run is DIVERGED."""
+    t = np.r_[0.0, np.asarray(t, dtype=float)]
+    V = np.r_[cone.V, np.asarray(V, dtype=float)]
+    z = np.r_[-z0, np.asarray(z, dtype=float)]
+    F = np.r_[0.0, np.asarray(F, dtype=float)]
+    bound = speed_bound(cone, mass, cone_model)
+    opts = dict(options or {}, mass=mass, g=g, z0=z0, cone_model=cone_model)
+    reason = ""
+    for k in range(1, len(t)):
+        if not (math.isfinite(V[k]) and math.isfinite(F[k])):
+            reason = f"non-finite value at t = {t[k]:.6g} s"
+        elif abs(V[k]) > bound * (cone.V + g * t[k]):
+            reason = (f"|V| = {abs(V[k]):.4g} m/s > {bound * (cone.V + g * t[k]):.4g} m/s "
+                      f"at t = {t[k]:.6g} s (energy bound)")
+        if reason:
+            V[k + 1:], z[k + 1:], F[k + 1:] = np.nan, np.nan, np.nan
+            break
+    if not reason and stopped:
+        reason = stopped
+    if not reason and t_end is not None and t[-1] < t_end * (1 - 1e-9):
+        reason = f"the run ended at t = {t[-1]:.6g} s before t_end = {t_end:.6g} s"
+    if reason and t_end is not None and len(t) > 1 and t[-1] < t_end * (1 - 1e-9):
+        h = t[1]
+        n = int(round(t_end / h))
+        full = np.arange(n + 1) * h
+        pad = np.full(n + 1 - len(t), np.nan)
+        t, V, z, F = full, np.r_[V, pad], np.r_[z, pad], np.r_[F, pad]
+    return Coupled(t, V, z, F, DIVERGED if reason else "ok", reason, opts)
 
 
 def reference_drop(cone: Cone, mass: float, times, g: float = 9.81, z0: float = 0.0,
