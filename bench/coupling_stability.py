@@ -38,11 +38,14 @@ import argparse                                                       # noqa: E4
 import json                                                           # noqa: E402
 import math                                                           # noqa: E402
 import sys                                                            # noqa: E402
+import tempfile                                                       # noqa: E402
 import time                                                           # noqa: E402
 from pathlib import Path                                              # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+import numpy as np                                                    # noqa: E402
 
 import model                                                          # noqa: E402
 from model.analysis import coupling as cp                             # noqa: E402
@@ -62,7 +65,20 @@ SCHEMES = {"plain": ("plain", 0, "F"),
            "corrected_linear": ("corrected", 1, "F"),
            "plain_F_body": ("plain", 0, "F_body")}
 SCHEMES_OF = {"rigid": ("plain", "corrected_held", "corrected_linear"),
-              "elastic": ("plain", "corrected_held", "corrected_linear", "plain_F_body")}
+              "elastic": ("plain", "corrected_held", "corrected_linear", "plain_F_body"),
+              "libcosim": ("plain", "corrected", "ecco")}
+# the libcosim backend (the elastic cone as ConeFMU + DropBody): name -> (scheme, algorithm).
+# DropBody reads Pdot_e besides F: its plain exchange is the python "plain_F_body", its
+# corrected one (M + m_added) V' = M g - (F_rest + Pdot_e) the python corrected exchange
+# with force F_body ("corrected_F_body", held inputs: drop_parameters' extrapolate = 0)
+LIB_SCHEMES = {"plain": ("plain", "fixed"), "corrected": ("corrected", "fixed"),
+               "ecco": ("plain", "ecco")}
+SCHEMES["corrected_F_body"] = ("corrected", 0, "F_body")
+AGREE_WITH = {"plain": "plain_F_body", "corrected": "corrected_F_body"}
+LIB_RATIOS = (0.1, 0.5, 1.0, 2.0, 10.0, 100.0)
+ECCO_DIVS = (100,)                           # ECCO's first step; it adapts from there
+AGREE_DIVS = (100, 30)
+QUICK_LIB_RATIOS, QUICK_LIB_DIVS = (0.1, 100.0), (100,)
 
 
 # ------------------------------------------------------------------ backends
@@ -79,13 +95,117 @@ def python_backend(cone_params: dict, body_params: dict, step: float, t_end: flo
 
 
 def libcosim_backend():
-    """conefmu.cosim's libcosim runner (run_libcosim(cone_params, body_params, step, t_end,
-    scheme, algorithm)), or None with the reason."""
+    """conefmu.cosim (run_libcosim_many, build_fmus, drop_parameters), or None with the
+    reason."""
     try:
-        from conefmu.cosim import run_libcosim                  # the i17-fmu branch
+        from conefmu import cosim
+        import libcosimpy                                       # noqa: F401
     except ImportError as exc:
-        return None, f"conefmu.cosim not importable ({exc})"
-    return run_libcosim, ""
+        return None, f"conefmu.cosim or libcosimpy not importable ({exc})"
+    return cosim, ""
+
+
+def _lib_jobs(cosim, fmus, cone, ratio, div, schemes, n_modes):
+    """run_libcosim_many's jobs of one cell: name -> job (the elastic cone, n_modes)."""
+    M = cp.mass_for_ratio(cone, ratio)
+    c, b = cosim.drop_parameters(cone, mass=M, height=Z0, g=G, n_modes=n_modes)
+    out = {}
+    for name in schemes:
+        scheme, algorithm = LIB_SCHEMES[name]
+        if algorithm == "ecco" and div not in ECCO_DIVS:
+            continue
+        out[name] = {"cone_params": c, "body_params": b, "step": cone.T_sc / div,
+                     "t_end": T_END * cone.T_sc, "scheme": scheme, "algorithm": algorithm,
+                     "fmus": fmus}
+    return out
+
+
+def _run_batch(cosim, jobs):
+    """run_libcosim_many over jobs in one child; if the child dies (libcosim ends its
+    process when an FMU fails), each job alone, a failing one an exception in its place."""
+    try:
+        return cosim.run_libcosim_many(jobs)
+    except RuntimeError:
+        out = []
+        for job in jobs:
+            try:
+                out.append(cosim.run_libcosim_many([job])[0])
+            except RuntimeError as exc:
+                out.append(exc)
+        return out
+
+
+def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_SCHEMES),
+                   n_modes: int = 20) -> dict:
+    """The elastic cone's cells through conefmu.cosim in libcosim: "plain" and "corrected"
+    (fixed step) and "ecco" (power bond, starting at T_sc/div for div in ECCO_DIVS), each
+    against the monolithic reference (n_modes, as the FMU) with compare/classify; a run
+    that stops early or leaves the speed bound is "diverged" (cp.from_histories). One child
+    process per ratio (fmus: built with N_max >= n_modes).
+    For div in agree_divs also the python master of the same exchange (AGREE_WITH):
+    agree_V = max |V_lib - V_py| / max |V_ref| over the steps both ran."""
+    cone = model.Cone.case1()
+    T = cone.T_sc
+    cells = {}
+    for ratio in ratios:
+        M = cp.mass_for_ratio(cone, ratio)
+        keys, jobs = [], []
+        for div in divs:
+            for name, job in _lib_jobs(cosim, fmus, cone, ratio, div, schemes,
+                                       n_modes).items():
+                keys.append((name, ratio, div))
+                jobs.append(job)
+        w0 = time.time()
+        runs = _run_batch(cosim, jobs)
+        wall = (time.time() - w0) / max(len(jobs), 1)
+        refs = {}
+        for key, job, lib in zip(keys, jobs, runs, strict=True):
+            name, _, div = key
+            algorithm = job["algorithm"]
+            if isinstance(lib, Exception):
+                run = cp.Coupled(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
+                                 "diverged", f"libcosim child failed: {str(lib)[:200]}")
+            else:
+                stopped = "" if lib.ok else lib.status
+                run = cp.from_histories(cone, M, lib.t, lib.V, lib.z, lib.F, g=G, z0=Z0,
+                                        stopped=stopped,
+                                        t_end=T_END * T if algorithm == "fixed" else None)
+            if algorithm == "fixed":
+                if div not in refs:
+                    refs[div] = cp.reference_drop(cone, M, np.arange(round(T_END * div) + 1)
+                                                  * (T / div), g=G, z0=Z0, n_modes=n_modes)
+                ref = refs[div]
+            elif run.diverged:
+                ref = None
+            else:
+                ref = cp.reference_drop(cone, M, run.t, g=G, z0=Z0, n_modes=n_modes)
+            err = cp.compare(run, ref)
+            cell = {"class": cp.classify(run, err, TOL), **err, "reason": run.reason,
+                    "cpu": wall}
+            if algorithm == "ecco" and not isinstance(lib, Exception) and len(lib.t):
+                h = np.diff(np.r_[0.0, lib.t])
+                cell.update(steps=len(lib.t), h_min_T_sc=float(h.min() / T),
+                            h_max_T_sc=float(h.max() / T))
+            if div in agree_divs and name in AGREE_WITH and not isinstance(lib, Exception):
+                py = python_backend({"cone": cone, "z0": Z0, "model": "elastic",
+                                     "n_modes": n_modes}, {"mass": M, "g": G}, T / div,
+                                    T_END * T, AGREE_WITH[name])
+                n = min(np.isfinite(py.V).sum(), np.isfinite(run.V).sum())
+                cell["agree_V"] = float(np.abs(py.V[:n] - run.V[:n]).max()
+                                        / np.abs(refs[div]["V"]).max())
+                cell["agree_F"] = float(np.abs(py.F[:n] - run.F[:n]).max()
+                                        / np.abs(refs[div]["F"]).max())
+                cell["python_class"] = cp.classify(py, cp.compare(py, refs[div]), TOL)
+            cells[key] = cell
+            extra = (f"  {cell['steps']} steps, h/T_sc {cell['h_min_T_sc']:.4f}.."
+                     f"{cell['h_max_T_sc']:.4f}" if "steps" in cell else "")
+            if "agree_V" in cell:
+                extra += (f"  vs python {AGREE_WITH[name]}: dV {cell['agree_V']:.1e} dF "
+                          f"{cell['agree_F']:.1e} ({cell['python_class']})")
+            print(f"libcosim {name:10s} M/m_a(R) = {ratio:6g}  h = T_sc/{div:<5d} "
+                  f"{cell['class']:10s} e_V {cell['e_V']:.2e}  e_F {cell['e_F']:.2e}  "
+                  f"wall {wall:5.1f} s/run{extra}  {run.reason[:60]}", flush=True)
+    return cells
 
 
 # ---------------------------------------------------------------------- map
@@ -142,14 +262,18 @@ def min_stable_ratio(cells, scheme, ratios, div):
     return best
 
 
+CELL_FIELDS = ("class", "e_V", "e_F", "e_F_all", "reason", "cpu", "steps", "h_min_T_sc",
+               "h_max_T_sc", "agree_V", "agree_F", "python_class")
+
+
 def load_cells(path: Path) -> dict:
     """{cone: (cells, ratios, divs)} from a --cells file (None errors: diverged, inf)."""
     out = {}
     for row in json.loads(path.read_text()):
         cells, ratios, divs = out.setdefault(row["cone"], ({}, set(), set()))
-        cell = {k: row.get(k) for k in ("class", "e_V", "e_F", "e_F_all", "reason", "cpu")}
+        cell = {k: row[k] for k in CELL_FIELDS if k in row}
         for k in ("e_V", "e_F", "e_F_all"):
-            if cell[k] is None and cell["class"] != "n/a":
+            if cell.get(k) is None and cell["class"] != "n/a":
                 cell[k] = math.inf
         cells[(row["scheme"], row["ratio"], row["div"])] = cell
         ratios.add(row["ratio"])
@@ -194,7 +318,7 @@ def figure(results: dict, path: Path) -> None:
 
     colour = {"n/a": 0, "diverged": 1, "inaccurate": 2, "accurate": 3}
     cmap = ListedColormap(["#dddddd", "#d62728", "#ff9f0e", "#2ca02c"])
-    models = [cm for cm in ("rigid", "elastic") if cm in results]
+    models = [cm for cm in ("rigid", "elastic", "libcosim") if cm in results]
     ncol = max(len(SCHEMES_OF[cm]) for cm in models)
     fig, axes = plt.subplots(len(models), ncol, figsize=(3.2 * ncol, 3.3 * len(models) + 0.6),
                              squeeze=False)
@@ -205,7 +329,8 @@ def figure(results: dict, path: Path) -> None:
     for ax, cm, s in panels:
         ax.set_visible(True)
         cells, ratios, divs = results[cm]
-        grid = [[colour[cells[(s, r, d)]["class"]] for r in ratios] for d in divs]
+        grid = [[colour[cells.get((s, r, d), {"class": "n/a"})["class"]] for r in ratios]
+                for d in divs]
         ax.imshow(grid, cmap=cmap, vmin=0, vmax=3, aspect="auto", origin="lower")
         ax.set_xticks(range(len(ratios)), [f"{r:g}" for r in ratios], rotation=90,
                       fontsize=7)
@@ -224,84 +349,139 @@ def figure(results: dict, path: Path) -> None:
     print(f"figure: {path}")
 
 
+def python_summary(cells, ratios, schemes) -> dict:
+    s = {}
+    for name in schemes:
+        s[f"min_mass_ratio_stable_{name}"] = min_stable_ratio(cells, name, ratios, 100)
+    for name in ("corrected_held", "corrected_linear"):
+        c = cells.get((name, 0.1, 100), {})
+        s[f"{name}_error_at_ratio_0.1"] = {"e_V": finite(c.get("e_V")),
+                                           "e_F": finite(c.get("e_F")),
+                                           "class": c.get("class")}
+    c100 = {name: cells.get((name, 100.0, 100), {}) for name in schemes}
+    s["error_at_ratio_100"] = {k: {"e_V": finite(v.get("e_V")), "e_F": finite(v.get("e_F"))}
+                               for k, v in c100.items()}
+    return s
+
+
+def libcosim_summary(cells, ratios) -> dict:
+    """The libcosim block: the smallest stable ratios at T_sc/100, the errors at 0.1 and
+    100, ECCO's cells (its steps), and the agreement with the python master."""
+    s = {f"min_mass_ratio_stable_{n}": min_stable_ratio(cells, n, ratios, 100)
+         for n in ("plain", "corrected", "ecco")}
+    for name in ("plain", "corrected", "ecco"):
+        for r in (0.1, 100.0):
+            c = cells.get((name, r, 100), {})
+            s[f"{name}_error_at_ratio_{r:g}"] = {
+                "e_V": finite(c.get("e_V")), "e_F": finite(c.get("e_F")),
+                "class": c.get("class"),
+                **{k: c[k] for k in ("steps", "h_min_T_sc", "h_max_T_sc") if k in c}}
+    for name, py in AGREE_WITH.items():
+        both = [c for (n, _, _), c in cells.items() if n == name and "agree_V" in c]
+        ok = [c for c in both if c["class"] != "diverged" and c["python_class"] != "diverged"]
+        s[f"agreement_{name}_vs_python_{py}"] = {
+            "cells": len(both),
+            "same_class": sum(c["class"] == c["python_class"] for c in both),
+            "max_dV_both_ok": max((c["agree_V"] for c in ok), default=None),
+            "max_dF_both_ok": max((c["agree_F"] for c in ok), default=None)}
+    return s
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="a CI-sized subset")
-    ap.add_argument("--backend", default="auto", choices=("auto", "python", "libcosim"))
+    ap.add_argument("--backend", default="auto", choices=("auto", "python", "libcosim"),
+                    help="python: model.analysis.coupling only; libcosim: the elastic "
+                         "cone's cells in libcosim only (with the python master's agreement); "
+                         "auto: both if conefmu.cosim and libcosimpy import")
     ap.add_argument("--cone", default="both", choices=("both", "rigid", "elastic"))
     ap.add_argument("--figure", type=Path, default=None,
                     help="where to write the map (default: docs/figures/"
-                         "coupling_stability.png unless --quick)")
+                         "coupling_stability.png unless --quick or --backend libcosim)")
     ap.add_argument("--cells", type=Path, default=None,
                     help="write every cell (class, errors, reason, CPU) to this JSON file")
-    ap.add_argument("--from-cells", type=Path, default=None,
-                    help="no runs: the summary, tables and figure of a --cells file")
+    ap.add_argument("--from-cells", type=Path, default=None, nargs="+",
+                    help="no runs: the summary, tables and figure of --cells files")
     args = ap.parse_args(argv)
-    runner, why = libcosim_backend()
-    if args.backend == "libcosim" and runner is None:
+    cosim, why = libcosim_backend()
+    if args.backend == "libcosim" and cosim is None:
         print(f"libcosim backend unavailable: {why}")
         return 2
-    if args.backend == "auto" and runner is not None:
-        print("libcosim backend found (conefmu.cosim); this bench version runs the python "
-              "backend only: wire run_libcosim into study() at merge")
-    if runner is None:
+    use_python = args.backend in ("auto", "python")
+    # auto --quick stays CI-sized: the libcosim quick subset costs ~40 s (ECCO's small steps)
+    use_lib = (args.backend == "libcosim" or (args.backend == "auto" and cosim is not None
+                                              and not args.quick)) and args.cone != "rigid"
+    if cosim is None and args.backend == "auto":
         print(f"backend: python (model.analysis.coupling); libcosim and ECCO not run: {why}")
-    backend = python_backend
-    models = ("rigid", "elastic") if args.cone == "both" else (args.cone,)
-    results, summary = {}, {"backend": "python", "ecco": None, "t_end_T_sc": T_END,
-                            "z0": Z0, "tol": TOL}
-    loaded = load_cells(args.from_cells) if args.from_cells is not None else {}
+    models = (("rigid", "elastic") if args.cone == "both" else (args.cone,)) \
+        if use_python else ()
+    if use_lib:
+        models += ("libcosim",)
+    summary = {"backend": "+".join(m for m, on in (("python", use_python),
+                                                  ("libcosim", use_lib)) if on),
+               "ecco": None, "t_end_T_sc": T_END, "z0": Z0, "tol": TOL}
+    loaded = {}
+    for f in args.from_cells or ():
+        loaded.update(load_cells(f))
     if loaded:
-        models = tuple(cm for cm in ("rigid", "elastic") if cm in loaded)
+        models = tuple(cm for cm in ("rigid", "elastic", "libcosim") if cm in loaded)
+    results = {}
     for cm in models:
-        ratios = QUICK_RATIOS[cm] if args.quick else RATIOS[cm]
-        divs = QUICK_DIVS[cm] if args.quick else DIVS
-        schemes = SCHEMES_OF[cm]
         if loaded:
             cells, ratios, divs = loaded[cm]
+        elif cm == "libcosim":
+            ratios = QUICK_LIB_RATIOS if args.quick else LIB_RATIOS
+            divs = QUICK_LIB_DIVS if args.quick else DIVS
+            with tempfile.TemporaryDirectory(prefix="coupling_fmus_") as tmp:
+                fmus = cosim.build_fmus(Path(tmp), n_max=20)
+                cells = libcosim_study(cosim, fmus, ratios, divs,
+                                       agree_divs=() if args.quick else AGREE_DIVS)
         else:
-            cells = study(cm, backend, ratios, divs, schemes)
+            ratios = QUICK_RATIOS[cm] if args.quick else RATIOS[cm]
+            divs = QUICK_DIVS[cm] if args.quick else DIVS
+            cells = study(cm, python_backend, ratios, divs, SCHEMES_OF[cm])
         results[cm] = (cells, ratios, divs)
         print(markdown(cm, cells, ratios, divs))
-        s = {}
-        for name in schemes:
-            s[f"min_mass_ratio_stable_{name}"] = min_stable_ratio(cells, name, ratios, 100)
-        for name in ("corrected_held", "corrected_linear"):
-            c = cells.get((name, 0.1, 100), {})
-            s[f"{name}_error_at_ratio_0.1"] = {"e_V": finite(c.get("e_V")),
-                                               "e_F": finite(c.get("e_F")),
-                                               "class": c.get("class")}
-        c100 = {name: cells.get((name, 100.0, 100), {}) for name in schemes}
-        s["error_at_ratio_100"] = {k: {"e_V": finite(v.get("e_V")), "e_F": finite(v.get("e_F"))}
-                                   for k, v in c100.items()}
-        summary[cm] = s
-    # the headline keys the issue asks for: ConeFMU's (elastic) cone if it ran, the better
-    # of the two corrected variants
-    head = summary.get("elastic") or summary[models[0]]
-    summary["headline_cone"] = "elastic" if "elastic" in summary else models[0]
-    summary["min_mass_ratio_stable_plain"] = head["min_mass_ratio_stable_plain"]
-    cands = [r for r in (head["min_mass_ratio_stable_corrected_held"],
-                         head["min_mass_ratio_stable_corrected_linear"]) if r is not None]
-    summary["min_mass_ratio_stable_corrected"] = min(cands) if cands else None
-    errs = [dict(head[f"{n}_error_at_ratio_0.1"], scheme=n)
-            for n in ("corrected_held", "corrected_linear")]
-    finite_errs = [e for e in errs if e["e_V"] is not None]
-    summary["corrected_error_at_ratio_0.1"] = (
-        min(finite_errs, key=lambda e: max(e["e_V"], e["e_F"])) if finite_errs else errs[0])
-    if "rigid" in summary and summary["headline_cone"] != "rigid":
-        r = summary["rigid"]
-        summary["rigid_min_mass_ratio_stable_plain"] = r["min_mass_ratio_stable_plain"]
-        summary["rigid_corrected_linear_error_at_ratio_0.1"] = \
-            r["corrected_linear_error_at_ratio_0.1"]
+        summary[cm] = (libcosim_summary(cells, ratios) if cm == "libcosim" else
+                       python_summary(cells, ratios, SCHEMES_OF[cm]))
+    pythons = [cm for cm in models if cm != "libcosim"]
+    if pythons:
+        # the headline keys the issue asks for: ConeFMU's (elastic) cone if it ran, the
+        # better of the two corrected variants
+        head = summary.get("elastic") or summary[pythons[0]]
+        summary["headline_cone"] = "elastic" if "elastic" in summary else pythons[0]
+        summary["min_mass_ratio_stable_plain"] = head["min_mass_ratio_stable_plain"]
+        cands = [r for r in (head["min_mass_ratio_stable_corrected_held"],
+                             head["min_mass_ratio_stable_corrected_linear"]) if r is not None]
+        summary["min_mass_ratio_stable_corrected"] = min(cands) if cands else None
+        errs = [dict(head[f"{n}_error_at_ratio_0.1"], scheme=n)
+                for n in ("corrected_held", "corrected_linear")]
+        finite_errs = [e for e in errs if e["e_V"] is not None]
+        summary["corrected_error_at_ratio_0.1"] = (
+            min(finite_errs, key=lambda e: max(e["e_V"], e["e_F"])) if finite_errs
+            else errs[0])
+        if "rigid" in summary and summary["headline_cone"] != "rigid":
+            r = summary["rigid"]
+            summary["rigid_min_mass_ratio_stable_plain"] = r["min_mass_ratio_stable_plain"]
+            summary["rigid_corrected_linear_error_at_ratio_0.1"] = \
+                r["corrected_linear_error_at_ratio_0.1"]
+    if "libcosim" in summary:
+        lib = summary["libcosim"]
+        for n in ("plain", "corrected"):
+            summary[f"libcosim_min_mass_ratio_stable_{n}"] = lib[f"min_mass_ratio_stable_{n}"]
+        summary["ecco"] = {f"ratio_{r:g}": lib[f"ecco_error_at_ratio_{r:g}"]
+                           for r in (0.1, 100.0)}
+        summary["ecco_error_at_ratio_0.1"] = lib["ecco_error_at_ratio_0.1"]
+        summary["ecco_error_at_ratio_100"] = lib["ecco_error_at_ratio_100"]
     if args.cells is not None:
         rows = [{"cone": cm, "scheme": k[0], "ratio": k[1], "div": k[2],
                  **{f: (finite(v[f]) if isinstance(v.get(f), float) else v.get(f))
-                    for f in ("class", "e_V", "e_F", "e_F_all", "reason", "cpu")}}
+                    for f in CELL_FIELDS if f in v}}
                 for cm, (cells, _, _) in results.items() for k, v in cells.items()]
         args.cells.write_text(json.dumps(rows, indent=0))
         print(f"cells: {args.cells}")
     fig_path = args.figure
-    if fig_path is None and not args.quick:
+    if fig_path is None and not args.quick and use_python:
         fig_path = ROOT / "docs" / "figures" / "coupling_stability.png"
     if fig_path is not None:
         figure(results, fig_path)

@@ -422,3 +422,33 @@ def test_drop_command(fmus, tmp_path):
                           "--dist", str(dist), "--out", str(out), "--mass", "0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--mass" in bad.stderr and "shell" in bad.stderr
+
+
+# ------------------------------------------------- the stability bench's libcosim cells
+def _stability_bench():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "coupling_stability", ROOT / "bench" / "coupling_stability.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return bench
+
+
+def test_stability_bench_classifies_libcosim_cells_against_the_free_drop(fmus):
+    """bench/coupling_stability.py's libcosim cells (ConeFMU + DropBody in libcosim, N = 12,
+    against the monolithic FreeDrop of the same cone): at mass ratio 0.1 and T_sc/100 the
+    plain exchange (F + Pdot_e) is not accurate (it stops: a step is discarded, the bench
+    calls it diverged, as the python master's plain F_body), at ratio 100 it is within 1 %
+    (measured 3.1e-4 on V, 1.1e-3 on F at N = 20); ECCO at ratio 100 adapts its step below
+    T_sc/100 and is within its measured error (2.6e-5 on V, 9.4e-5 on F at N = 20)."""
+    bench = _stability_bench()
+    fixed = bench.libcosim_study(cosim, fmus, (0.1, 100.0), (100,), schemes=("plain",),
+                                 n_modes=12)
+    light, heavy = fixed[("plain", 0.1, 100)], fixed[("plain", 100.0, 100)]
+    assert light["class"] != "accurate", light
+    assert heavy["class"] == "accurate" and heavy["e_V"] < 1e-3 and heavy["e_F"] < 3e-3, heavy
+    ecco = bench.libcosim_study(cosim, fmus, (100.0,), (100,), schemes=("ecco",),
+                                n_modes=12)[("ecco", 100.0, 100)]
+    assert ecco["class"] == "accurate", ecco
+    assert ecco["e_V"] < 1e-4 and ecco["e_F"] < 3e-4, ecco
+    assert ecco["steps"] > 300 and ecco["h_min_T_sc"] < 0.01 - 1e-9, ecco
