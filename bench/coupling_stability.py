@@ -3,6 +3,8 @@ fails, and what the added-mass correction buys (docs/coupling.md).
 
     python bench/coupling_stability.py [--quick] [--backend auto|python|libcosim]
                                        [--figure docs/figures/coupling_stability.png]
+                                       [--cells F.json] [--from-cells F.json ...]
+                                       [--lib-ratios 0.1 0.5 ...]
 
 Case 1 geometry (model.Cone.case1, V0 = 8.28 m/s), g = 9.81, the body's vertex z0 = 2 mm above
 the water (so that the frame's acceleration at contact is g, as in model.FreeDrop), 0 < t <=
@@ -15,8 +17,16 @@ of the same cone (model.analysis.coupling.reference_drop):
 * schemes: (a) plain, M V' = M g - F, F held; (b) corrected, (M + m_added) V' = M g - F_rest,
   inputs held (RigidBody extrapolate=0); (b2) the same with F_rest and m_added extrapolated
   linearly (extrapolate=1); for the elastic cone also (d) plain with F_body = F + dP_e/dt
-  (docs/physics.md (M40)), the force a rigid body of the whole mass needs; (c) ECCO comes
-  with the libcosim backend (conefmu.cosim, another branch): without it the bench says so.
+  (docs/physics.md (M40)), the force a rigid body of the whole mass needs;
+* the libcosim backend (--backend libcosim, or auto when conefmu.cosim and libcosimpy
+  import; not in auto --quick): the elastic cone as ConeFMU (N = 20) + DropBody in
+  libcosim (conefmu.cosim.run_libcosim_many, one child process per mass ratio), (a) plain
+  and (b) corrected with the fixed-step algorithm, (c) ECCO (power bond cone.F/V_in -
+  body.V/F, conefmu.cosim.ecco_parameters: first step T_sc/100, between T_sc/1000 and
+  T_sc/10), mass ratios LIB_RATIOS; DropBody also reads Pdot_e, so (a) is the python
+  (d) and (b) the python corrected exchange with F_body (AGREE_WITH: run beside them at
+  AGREE_DIVS for the agreement). A libcosim run that stops (a discarded step) or leaves
+  the speed bound is "diverged" (model.analysis.coupling.from_histories).
 
 Cells: "diverged" (model.analysis.coupling: a model breakdown, a non-finite value or |V| >
 2 (V0 + g t_end)), "inaccurate" (e_V or e_F > 1 %, compare()'s definitions: max differences
@@ -24,7 +34,10 @@ relative to the reference's peak, F's samples within 2 steps of t* left out), "a
 "n/a" (the elastic cone's body lighter than its own shell, M < M_s = 0.0746 m_a(R):
 model.FreeDrop refuses it). Ends with one line `SUMMARY {json}`: the smallest mass ratio
 from which every larger one is stable at T_sc/100 for each scheme, and the corrected
-schemes' errors at ratio 0.1, for each cone model.
+schemes' errors at ratio 0.1, for each cone model; with libcosim also
+libcosim_min_mass_ratio_stable_plain/_corrected (T_sc/100), ecco_error_at_ratio_0.1/_100
+(with ECCO's number of steps and smallest/largest step) and the agreement with the python
+master.
 """
 
 from __future__ import annotations
@@ -158,7 +171,7 @@ def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_S
         w0 = time.time()
         runs = _run_batch(cosim, jobs)
         wall = (time.time() - w0) / max(len(jobs), 1)
-        refs = {}
+        refs = {}          # the reference at a fixed run's own times (libcosim's ns clock)
         for key, job, lib in zip(keys, jobs, runs, strict=True):
             name, _, div = key
             algorithm = job["algorithm"]
@@ -170,14 +183,15 @@ def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_S
                 run = cp.from_histories(cone, M, lib.t, lib.V, lib.z, lib.F, g=G, z0=Z0,
                                         stopped=stopped,
                                         t_end=T_END * T if algorithm == "fixed" else None)
+            ref = None
             if algorithm == "fixed":
-                if div not in refs:
-                    refs[div] = cp.reference_drop(cone, M, np.arange(round(T_END * div) + 1)
-                                                  * (T / div), g=G, z0=Z0, n_modes=n_modes)
+                times = run.t if not run.diverged else \
+                    np.arange(round(T_END * div) + 1) * (round(T / div * 1e9) / 1e9)
+                if div not in refs or not np.array_equal(refs[div]["t"], times):
+                    refs[div] = cp.reference_drop(cone, M, times, g=G, z0=Z0,
+                                                  n_modes=n_modes)
                 ref = refs[div]
-            elif run.diverged:
-                ref = None
-            else:
+            elif not run.diverged:
                 ref = cp.reference_drop(cone, M, run.t, g=G, z0=Z0, n_modes=n_modes)
             err = cp.compare(run, ref)
             cell = {"class": cp.classify(run, err, TOL), **err, "reason": run.reason,
@@ -402,6 +416,9 @@ def main(argv=None) -> int:
                     help="write every cell (class, errors, reason, CPU) to this JSON file")
     ap.add_argument("--from-cells", type=Path, default=None, nargs="+",
                     help="no runs: the summary, tables and figure of --cells files")
+    ap.add_argument("--lib-ratios", type=float, nargs="+", default=None,
+                    help=f"the libcosim cells' mass ratios (default {LIB_RATIOS}; split the "
+                         "grid over processes, then --from-cells the files)")
     args = ap.parse_args(argv)
     cosim, why = libcosim_backend()
     if args.backend == "libcosim" and cosim is None:
@@ -422,7 +439,10 @@ def main(argv=None) -> int:
                "ecco": None, "t_end_T_sc": T_END, "z0": Z0, "tol": TOL}
     loaded = {}
     for f in args.from_cells or ():
-        loaded.update(load_cells(f))
+        for cm, (c, r, d) in load_cells(f).items():      # files of one cone merge
+            c0, r0, d0 = loaded.get(cm, ({}, (), ()))
+            loaded[cm] = ({**c0, **c}, tuple(sorted(set(r0) | set(r))),
+                          tuple(sorted(set(d0) | set(d), reverse=True)))
     if loaded:
         models = tuple(cm for cm in ("rigid", "elastic", "libcosim") if cm in loaded)
     results = {}
@@ -430,7 +450,7 @@ def main(argv=None) -> int:
         if loaded:
             cells, ratios, divs = loaded[cm]
         elif cm == "libcosim":
-            ratios = QUICK_LIB_RATIOS if args.quick else LIB_RATIOS
+            ratios = QUICK_LIB_RATIOS if args.quick else (args.lib_ratios or LIB_RATIOS)
             divs = QUICK_LIB_DIVS if args.quick else DIVS
             with tempfile.TemporaryDirectory(prefix="coupling_fmus_") as tmp:
                 fmus = cosim.build_fmus(Path(tmp), n_max=20)

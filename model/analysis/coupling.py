@@ -237,8 +237,8 @@ def from_histories(cone: Cone, mass: float, t, V, z, F, g: float = 9.81, z0: flo
     t = 0 (e.g. conefmu.cosim's CoupledRun): the initial point (0, V0, -z0, F = 0) put in
     front, classified with coupled_drop's criterion (a non-finite value, the speed bound
     speed_bound, or `stopped`: why the master ended the run early, e.g. a discarded step);
-    if t_end is given and the run ends before it, the rest is NaN on the fixed grid of its
-    first step (a fixed-step run) and the run is DIVERGED."""
+    if t_end is given and the run ends more than half a step before it, the rest is NaN on
+    the fixed grid of its first step (a fixed-step run) and the run is DIVERGED."""
     t = np.r_[0.0, np.asarray(t, dtype=float)]
     V = np.r_[cone.V, np.asarray(V, dtype=float)]
     z = np.r_[-z0, np.asarray(z, dtype=float)]
@@ -257,9 +257,11 @@ def from_histories(cone: Cone, mass: float, t, V, z, F, g: float = 9.81, z0: flo
             break
     if not reason and stopped:
         reason = stopped
-    if not reason and t_end is not None and t[-1] < t_end * (1 - 1e-9):
+    # a fixed-step master ends on the step nearest t_end (libcosim: a whole-ns step)
+    early = t_end is not None and len(t) > 1 and t[-1] < t_end - 0.5 * t[1]
+    if not reason and (early or (t_end is not None and len(t) == 1)):
         reason = f"the run ended at t = {t[-1]:.6g} s before t_end = {t_end:.6g} s"
-    if reason and t_end is not None and len(t) > 1 and t[-1] < t_end * (1 - 1e-9):
+    if reason and early:
         h = t[1]
         n = int(round(t_end / h))
         full = np.arange(n + 1) * h
