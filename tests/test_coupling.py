@@ -243,3 +243,17 @@ def test_from_histories_speed_bound_is_the_energy_bound():
         assert run.status == status, run.reason
         if status == "diverged":
             assert "energy bound" in run.reason and np.isnan(run.V[3])
+
+
+def test_from_histories_accepts_a_run_ending_on_the_step_nearest_t_end():
+    """libcosim's clock is whole nanoseconds: T_sc/300 is 5386 ns and 900 steps end 0.3 us
+    (0.06 steps) before 3 T_sc; that run is complete, one ending a step early is not."""
+    T = CASE1.T_sc
+    h = round(T / 300 * 1e9) / 1e9
+    t = np.arange(1, 901) * h
+    V = np.full(900, CASE1.V)
+    ok = cp.from_histories(CASE1, 100.0, t, V, V * 0, V * 0, t_end=3 * T)
+    assert ok.status == "ok" and 3 * T - t[-1] > 1e-7
+    short = cp.from_histories(CASE1, 100.0, t[:-1], V[:-1], V[:-1] * 0, V[:-1] * 0,
+                              t_end=3 * T)
+    assert short.diverged and "before t_end" in short.reason
