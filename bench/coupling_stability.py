@@ -201,9 +201,12 @@ def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_S
                 cell.update(steps=len(lib.t), h_min_T_sc=float(h.min() / T),
                             h_max_T_sc=float(h.max() / T))
             if div in agree_divs and name in AGREE_WITH and not isinstance(lib, Exception):
+                # the python master at libcosim's step (whole ns: T_sc/100 = 16159 ns is
+                # 6.5e-7 longer than T_sc/100, which alone moves F by 3e-5 near contact)
+                h = round(T / div * 1e9) / 1e9
                 py = python_backend({"cone": cone, "z0": Z0, "model": "elastic",
-                                     "n_modes": n_modes}, {"mass": M, "g": G}, T / div,
-                                    T_END * T, AGREE_WITH[name])
+                                     "n_modes": n_modes}, {"mass": M, "g": G}, h,
+                                    round(T_END * div) * h, AGREE_WITH[name])
                 n = min(np.isfinite(py.V).sum(), np.isfinite(run.V).sum())
                 cell["agree_V"] = float(np.abs(py.V[:n] - run.V[:n]).max()
                                         / np.abs(refs[div]["V"]).max())
