@@ -309,6 +309,8 @@ def markdown(cone_model, cells, ratios, divs) -> str:
         lines.append("| h \\ M/m_a(R) | " + " | ".join(f"{r:g}" for r in ratios) + " |")
         lines.append("|---" * (len(ratios) + 1) + "|")
         for d in divs:
+            if not any((s, r, d) in cells for r in ratios):
+                continue                 # a step not run (ECCO: only its first steps)
             row = []
             for r in ratios:
                 c = cells.get((s, r, d), {"class": "n/a"})
@@ -352,14 +354,15 @@ def figure(results: dict, path: Path) -> None:
         ax.set_xticks(range(len(ratios)), [f"{r:g}" for r in ratios], rotation=90,
                       fontsize=7)
         ax.set_yticks(range(len(divs)), [f"T/{d}" for d in divs], fontsize=7)
-        ax.set_title(f"{cm}: {s}", fontsize=8)
+        ax.set_title(f"{cm}: {s}" + (" (adaptive, from its first step)" if s == "ecco" else ""),
+                     fontsize=8)
         ax.set_xlabel("M / m_a(R)", fontsize=7)
     for row in axes:
         row[0].set_ylabel("communication step (T = T_sc)", fontsize=7)
     handles = [plt.Rectangle((0, 0), 1, 1, color=cmap(i)) for i in range(4)]
     fig.legend(handles, list(colour), loc="lower center", ncol=4, fontsize=8)
-    fig.suptitle("Jacobi exchange of a coupled drop (case 1, 0 < t <= 3 T_sc): diverged / "
-                 "> 1 % on V or F / within 1 %", fontsize=9)
+    fig.suptitle("Partitioned coupled drop (case 1, 0 < t <= 3 T_sc; libcosim: ConeFMU + "
+                 "DropBody): diverged / > 1 % on V or F / within 1 %", fontsize=9)
     fig.tight_layout(rect=(0, 0.05, 1, 0.96))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
