@@ -133,21 +133,6 @@ def _lib_jobs(cosim, fmus, cone, ratio, div, schemes, n_modes):
     return out
 
 
-def _run_batch(cosim, jobs):
-    """run_libcosim_many over jobs in one child; if the child dies (libcosim ends its
-    process when an FMU fails), each job alone, a failing one an exception in its place."""
-    try:
-        return cosim.run_libcosim_many(jobs)
-    except RuntimeError:
-        out = []
-        for job in jobs:
-            try:
-                out.append(cosim.run_libcosim_many([job])[0])
-            except RuntimeError as exc:
-                out.append(exc)
-        return out
-
-
 def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_SCHEMES),
                    n_modes: int = 20) -> dict:
     """The elastic cone's cells through conefmu.cosim in libcosim: "plain" and "corrected"
@@ -169,20 +154,25 @@ def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_S
                 keys.append((name, ratio, div))
                 jobs.append(job)
         w0 = time.time()
-        runs = _run_batch(cosim, jobs)
+        try:
+            runs = cosim.run_libcosim_many(jobs)
+        except RuntimeError as exc:   # libcosim ended the child: an FMU did not initialise
+            raise RuntimeError(f"libcosim runs of M/m_a(R) = {ratio:g}: {exc}") from None
         wall = (time.time() - w0) / max(len(jobs), 1)
         refs = {}          # the reference at a fixed run's own times (libcosim's ns clock)
         for key, job, lib in zip(keys, jobs, runs, strict=True):
             name, _, div = key
             algorithm = job["algorithm"]
-            if isinstance(lib, Exception):
-                run = cp.Coupled(np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1),
-                                 "diverged", f"libcosim child failed: {str(lib)[:200]}")
-            else:
-                stopped = "" if lib.ok else lib.status
-                run = cp.from_histories(cone, M, lib.t, lib.V, lib.z, lib.F, g=G, z0=Z0,
-                                        stopped=stopped,
-                                        t_end=T_END * T if algorithm == "fixed" else None)
+            if len(lib.t) == 0:
+                # the cone starts Z0 above the water: no exchange diverges in its first
+                # step, a refused first step is a set-up error (e.g. n_modes > the FMU's
+                # N_max), not a cell of the map
+                raise RuntimeError(f"libcosim {name} at M/m_a(R) = {ratio:g}, T_sc/{div}: "
+                                   f"no step made ({lib.status}); check the FMUs' set-up "
+                                   f"(N = {n_modes})")
+            run = cp.from_histories(cone, M, lib.t, lib.V, lib.z, lib.F, g=G, z0=Z0,
+                                    stopped="" if lib.ok else lib.status,
+                                    t_end=T_END * T if algorithm == "fixed" else None)
             ref = None
             if algorithm == "fixed":
                 times = run.t if not run.diverged else \
@@ -196,11 +186,11 @@ def libcosim_study(cosim, fmus, ratios, divs, agree_divs=(), schemes=tuple(LIB_S
             err = cp.compare(run, ref)
             cell = {"class": cp.classify(run, err, TOL), **err, "reason": run.reason,
                     "cpu": wall}
-            if algorithm == "ecco" and not isinstance(lib, Exception) and len(lib.t):
+            if algorithm == "ecco":
                 h = np.diff(np.r_[0.0, lib.t])
                 cell.update(steps=len(lib.t), h_min_T_sc=float(h.min() / T),
                             h_max_T_sc=float(h.max() / T))
-            if div in agree_divs and name in AGREE_WITH and not isinstance(lib, Exception):
+            if div in agree_divs and name in AGREE_WITH:
                 # the python master at libcosim's step (whole ns: T_sc/100 = 16159 ns is
                 # 6.5e-7 longer than T_sc/100, which alone moves F by 3e-5 near contact)
                 h = round(T / div * 1e9) / 1e9

@@ -452,3 +452,12 @@ def test_stability_bench_classifies_libcosim_cells_against_the_free_drop(fmus):
     assert ecco["class"] == "accurate", ecco
     assert ecco["e_V"] < 1e-4 and ecco["e_F"] < 3e-4, ecco
     assert ecco["steps"] > 300 and ecco["h_min_T_sc"] < 0.01 - 1e-9, ecco
+
+
+def test_stability_bench_refuses_a_libcosim_set_up_error_instead_of_a_cell(fmus):
+    """A cone refused at its first step (N = 20 in an FMU built with N_max = 12) is a set-up
+    error, not a diverged cell: the cone starts above the water, no exchange diverges in
+    its first step. The bench stops with a message naming the cell and N."""
+    bench = _stability_bench()
+    with pytest.raises(RuntimeError, match=r"no step made .*N = 20"):
+        bench.libcosim_study(cosim, fmus, (100.0,), (10,), schemes=("plain",), n_modes=20)
