@@ -269,6 +269,8 @@ def min_stable_ratio(cells, scheme, ratios, div):
     return best
 
 
+# cpu: a python run's CPU time [s]; for a libcosim cell the wall time per run of its batch
+# (the child's CPU is not the bench's)
 CELL_FIELDS = ("class", "e_V", "e_F", "e_F_all", "reason", "cpu", "steps", "h_min_T_sc",
                "h_max_T_sc", "agree_V", "agree_F", "python_class")
 
