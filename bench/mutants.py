@@ -417,11 +417,12 @@ def largest(eff: dict) -> tuple[float, str]:
 
 
 # ------------------------------------------------------------------ copies and runs
-def make_copy(dest: Path) -> Path:
+def make_copy(dest: Path, source: Path = ROOT) -> Path:
+    """The tree without its venv, git, caches, compiled kernels and the run's own files."""
     ignore = shutil.ignore_patterns(".venv", ".git", "__pycache__", ".pytest_cache",
                                     ".hypothesis", "*.egg-info", "radau_kernel-*", "*.fmu",
-                                    "build", "dist")
-    shutil.copytree(ROOT, dest, ignore=ignore)
+                                    "build", "dist", "outputs.json", "junit.xml")
+    shutil.copytree(source, dest, ignore=ignore)
     return dest
 
 
@@ -512,7 +513,7 @@ def run_mutant(m: Mutant, base: Baseline, work: Path, tests=None) -> dict:
     t0 = time.perf_counter()
     tmp = Path(tempfile.mkdtemp(prefix="mut-", dir=work))
     try:
-        copy = make_copy(tmp / "tree")
+        copy = make_copy(tmp / "tree", base.copy)   # the tree as it was at the start
         line = apply(copy, m)
         cache = tmp / "cache"
         if m.fresh_tables:
