@@ -17,6 +17,11 @@ Invariants checked on every successful run:
 
 The examples are derandomized (the same cases each run, no example database) so that CI is
 reproducible; set CONEFMU_PROPERTY_EXAMPLES=200 to explore more, with fresh random draws.
+
+An example that ends in a documented error checks nothing of the invariants, so each test
+counts its examples and requires a minimum share of completed runs (MIN_COMPLETED, below the
+share measured on the derandomized draws with a stated margin): a change that made every
+run break down (or fail) fails the test instead of passing it vacuously.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -36,6 +42,21 @@ from model.core import tables as tables_module
 DEG = math.pi / 180.0
 _EXPLORE = os.environ.get("CONEFMU_PROPERTY_EXAMPLES")
 N_EXAMPLES = int(_EXPLORE) if _EXPLORE else 25       # about 0.4 s of CPU per run
+
+
+# Completed share measured on the derandomized examples (2026-12-22): 19 of 25 shell runs
+# (0.76; the rest WagnerBreakdown), 20 of 25 plate, quasi-static and rigid runs (0.80), 8 of
+# 10 grid runs (0.80). The minimum is about two thirds of each, a margin for other draws
+# (CONEFMU_PROPERTY_EXAMPLES) and for a change of the breakdown boundary.
+MIN_COMPLETED = {"shell": 0.5, "models": 0.55, "grid": 0.5}
+
+
+def _require_share(outcomes: Counter, minimum: float, what: str) -> None:
+    n = sum(outcomes.values())
+    done = outcomes["finite results"]
+    assert n >= 5, f"{what}: only {n} examples ran"
+    assert done >= minimum * n, (f"{what}: only {done} of {n} examples completed "
+                                 f"({dict(outcomes)}), fewer than the minimum share {minimum}")
 
 
 def _settings(fraction: float = 1.0):
@@ -79,20 +100,26 @@ def _times(cone: Cone) -> np.ndarray:
     return np.linspace(0.0, 4.0 * cone.T_sc, 49)
 
 
-def _run(cone: Cone, N: int):
-    """A Result, or None after checking that the failure is a documented one."""
+def _run(cone: Cone, N: int, outcomes: Counter):
+    """A Result, or None after checking that the failure is a documented one; the outcome is
+    counted in `outcomes`."""
     try:
         res = simulate(cone, n_modes=N, t_eval=_times(cone))
     except WagnerBreakdown as exc:
-        event("WagnerBreakdown")
+        _outcome(outcomes, "WagnerBreakdown")
         assert 0.0 <= exc.a < 1.0 and "Wagner condition" in str(exc), exc
         return None
     except SolverError as exc:
-        event("SolverError")
+        _outcome(outcomes, "SolverError")
         assert str(exc), "SolverError without a message"
         return None
-    event("finite results")
+    _outcome(outcomes, "finite results")
     return res
+
+
+def _outcome(outcomes: Counter, what: str) -> None:
+    event(what)
+    outcomes[what] += 1
 
 
 def _fields(res) -> dict:
@@ -105,21 +132,27 @@ def _fields(res) -> dict:
 
 
 # --------------------------------------------------------------------------------------------
-@_settings()
-@given(cone=cones(), N=n_modes)
-def test_physical_inputs_give_documented_error_or_valid_results(cone, N):
-    res = _run(cone, N)
-    if res is None:
-        return
-    fields = _fields(res)
-    for name, value in fields.items():
-        assert np.all(np.isfinite(value)), f"non-finite {name} for {cone}, N = {N}"
-    _check_wetted_radius(res)
-    _check_edges(res)
-    _check_energy(res)
-    again = _fields(simulate(cone, n_modes=N, t_eval=_times(cone)))
-    for name, value in fields.items():
-        assert np.array_equal(value, again[name]), f"{name} differs on a second identical run"
+def test_physical_inputs_give_documented_error_or_valid_results():
+    outcomes = Counter()
+
+    @_settings()
+    @given(cone=cones(), N=n_modes)
+    def check(cone, N):
+        res = _run(cone, N, outcomes)
+        if res is None:
+            return
+        fields = _fields(res)
+        for name, value in fields.items():
+            assert np.all(np.isfinite(value)), f"non-finite {name} for {cone}, N = {N}"
+        _check_wetted_radius(res)
+        _check_edges(res)
+        _check_energy(res)
+        again = _fields(simulate(cone, n_modes=N, t_eval=_times(cone)))
+        for name, value in fields.items():
+            assert np.array_equal(value, again[name]), f"{name} differs on a second run"
+
+    check()
+    _require_share(outcomes, MIN_COMPLETED["shell"], "shell runs")
 
 
 def _check_wetted_radius(res):
@@ -188,40 +221,57 @@ def _check_energy(res):
 
 
 # --------------------------------------------------------------------------------------------
-@_settings()
-@given(cone=cones(), N=n_modes, model_name=st.sampled_from(["plate", "quasistatic", "rigid"]))
-def test_other_models_give_documented_error_or_finite_results(cone, N, model_name):
+def test_other_models_give_documented_error_or_finite_results():
     """Scolan's plate (delta = 0, the flexible extreme) and the closed forms."""
-    try:
-        res = simulate(cone, n_modes=N, t_eval=_times(cone), model=model_name)
-    except (WagnerBreakdown, SolverError):
-        assert model_name == "plate"
-        return
-    for name, value in _fields(res).items():
-        assert np.all(np.isfinite(value)), f"non-finite {name} ({model_name})"
-    assert np.all(np.diff(res.a) >= 0) and np.all(res.a[res.stage == 2] == cone.R)
-    if res.t_star is None:
-        # a very flexible plate can be pushed away nearly as fast as it enters: a creeps
-        assert model_name == "plate" and np.all(res.stage == 1) and np.all(res.a < cone.R)
-    else:
-        assert res.t_star > 0
-        np.testing.assert_array_equal(res.stage == 1, res.t < res.t_star)
+    outcomes = Counter()
+
+    @_settings()
+    @given(cone=cones(), N=n_modes,
+           model_name=st.sampled_from(["plate", "quasistatic", "rigid"]))
+    def check(cone, N, model_name):
+        try:
+            res = simulate(cone, n_modes=N, t_eval=_times(cone), model=model_name)
+        except (WagnerBreakdown, SolverError) as exc:
+            _outcome(outcomes, type(exc).__name__)
+            assert model_name == "plate"
+            return
+        _outcome(outcomes, "finite results")
+        for name, value in _fields(res).items():
+            assert np.all(np.isfinite(value)), f"non-finite {name} ({model_name})"
+        assert np.all(np.diff(res.a) >= 0) and np.all(res.a[res.stage == 2] == cone.R)
+        if res.t_star is None:
+            # a very flexible plate can be pushed away nearly as fast as it enters: a creeps
+            assert model_name == "plate" and np.all(res.stage == 1) and np.all(res.a < cone.R)
+        else:
+            assert res.t_star > 0
+            np.testing.assert_array_equal(res.stage == 1, res.t < res.t_star)
+
+    check()
+    _require_share(outcomes, MIN_COMPLETED["models"], "plate, quasi-static and rigid runs")
 
 
-@_settings(0.4)
-@given(cone=cones(), N=n_modes)
-def test_output_grid_does_not_change_results(cone, N):
+def test_output_grid_does_not_change_results():
     """The steps depend on the error control only: a coarse grid gives the fine grid's values
     at the shared times (what lets the FMU's communication step be anything)."""
-    fine = np.linspace(0.0, 2.0 * cone.T_sc, 41)
-    try:
-        res_fine = simulate(cone, n_modes=N, t_eval=fine)
-    except (WagnerBreakdown, SolverError):
-        with pytest.raises((WagnerBreakdown, SolverError)):
-            simulate(cone, n_modes=N, t_eval=fine[::8])
-        return
-    res_coarse = simulate(cone, n_modes=N, t_eval=fine[::8])
-    for name in ("a", "b", "bdot", "F"):
-        np.testing.assert_array_equal(getattr(res_coarse, name), getattr(res_fine, name)[::8],
-                                      err_msg=name)
+    outcomes = Counter()
+
+    @_settings(0.4)
+    @given(cone=cones(), N=n_modes)
+    def check(cone, N):
+        fine = np.linspace(0.0, 2.0 * cone.T_sc, 41)
+        try:
+            res_fine = simulate(cone, n_modes=N, t_eval=fine)
+        except (WagnerBreakdown, SolverError) as exc:
+            _outcome(outcomes, type(exc).__name__)
+            with pytest.raises((WagnerBreakdown, SolverError)):
+                simulate(cone, n_modes=N, t_eval=fine[::8])
+            return
+        _outcome(outcomes, "finite results")
+        res_coarse = simulate(cone, n_modes=N, t_eval=fine[::8])
+        for name in ("a", "b", "bdot", "F"):
+            np.testing.assert_array_equal(getattr(res_coarse, name),
+                                          getattr(res_fine, name)[::8], err_msg=name)
+
+    check()
+    _require_share(outcomes, MIN_COMPLETED["grid"], "output grid runs")
 
