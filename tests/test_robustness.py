@@ -307,11 +307,18 @@ def test_penetration_stage_to_1000_T_sc_is_bounded_and_keeps_its_energy(cone):
     m_min = np.linalg.eigvalsh(M)[0]
     assert np.abs(b).max() <= math.sqrt(2 * alpha * E0 / k_min)
     assert np.abs(bdot).max() <= math.sqrt(2 * E0 / m_min)
-    # M b'' = -K b / alpha: |F| <= 2 pi |f(1)| |M^-1 K / alpha| |b|_max F_scale
-    f1 = tables.hydro.f1
-    gain = np.linalg.norm(np.linalg.solve(M, K) / alpha, 2)
-    F_bound = 2 * math.pi * np.linalg.norm(f1) * gain * math.sqrt(2 * alpha * E0 / k_min)
-    assert np.abs(F).max() <= F_bound * cone.F_scale
+    # The force after t* (a = 1, B = 0): F = 2 pi f(1).b'' with M b'' = -K b / alpha (3.22),
+    # a linear form c.b formed here from the tables; measured agreement 1e-13 of max |F|
+    # (2026-12-22), asserted to 1e-11.
+    c = -2 * math.pi * np.linalg.solve(M, K).T @ tables.hydro.f1 / alpha
+    F_own = (b @ c) * cone.F_scale
+    assert np.abs(F_own - F).max() <= 1e-11 * np.abs(F).max()
+    # and its sharpest bound from the energy (Cauchy-Schwarz in the K norm, b^T K b <= 2
+    # alpha E): |c.b| <= sqrt(c^T K^-1 c 2 alpha E). The run reaches 0.18 (case 1) to 0.35
+    # (case 2) of it (measured 2026-12-22); the test requires at least 0.1 of it: a force
+    # lost or halved relative to the shell's energy fails.
+    F_bound = math.sqrt(c @ np.linalg.solve(K, c) * 2 * alpha * E0) * cone.F_scale
+    assert 0.1 * F_bound <= np.abs(F).max() <= F_bound, np.abs(F).max() / F_bound
     # the last state equals that of a fresh solver sent straight to 1000 T_sc
     direct = Solver(cone, n_modes=N).advance_to(float(times[-1]))
     np.testing.assert_array_equal(direct.b, snaps[-1].b)
@@ -689,11 +696,13 @@ def test_fuzz_simulate(capsys):
     another exception, a NaN, an invalid set accepted -- fails."""
     rng = np.random.default_rng(20261214)
     counts = {"finite": 0, "WagnerBreakdown": 0, "SolverError": 0, "rejected": 0}
-    for i in range(102):
+    n_sets, generated_invalid = 102, 0
+    for i in range(n_sets):
         params = _valid_parameters(rng)
         sim = {"n_modes": 4}
         bad_name = None
         if i % 3 == 0:
+            generated_invalid += 1                  # counted from the inputs, not the answer
             if rng.random() < 0.75:
                 bad_name = str(rng.choice(list(CONE_RANGE) + ["beta", "nu"]))
                 choices = _INVALID + {"beta": [0.7, 10.0], "nu": [0.5, 0.9]}.get(bad_name, [])
@@ -731,5 +740,11 @@ def test_fuzz_simulate(capsys):
         counts["finite"] += 1
     with capsys.disabled():
         print(f"\nfuzz simulate: {counts}")
-    assert counts["rejected"] == 34
-    assert counts["finite"] >= 40
+    # every third set is invalid (i % 3 == 0 for i < 102: 34 sets), and each must be rejected
+    assert generated_invalid == len(range(0, n_sets, 3))
+    assert counts["rejected"] == generated_invalid
+    # the valid sets are checked only when they run: require most of them to (measured 55
+    # finite and 13 WagnerBreakdown of 68 on this seed, 2026-12-22)
+    n_valid = n_sets - generated_invalid
+    assert counts["finite"] + counts["WagnerBreakdown"] + counts["SolverError"] == n_valid
+    assert counts["finite"] >= 0.6 * n_valid, counts
