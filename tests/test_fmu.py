@@ -549,8 +549,11 @@ def test_wagner_breakdown_discards(unzipped20):
         except model.WagnerBreakdown:
             k_fail = k
             break
-    if k_fail is None:
-        pytest.skip("this thin shell no longer breaks down in the library")
+    # a skip here would hide the discard path for good: if the library stops breaking down on
+    # this shell, the test must be given a thinner one, so it fails
+    assert k_fail is not None, ("this thin shell no longer breaks down in the library: "
+                                "choose a cone that does (thinner, faster), or the FMU's "
+                                "discard path goes untested")
     cases = [{"name": "thin", "params": THIN, "expect": "discard", "dt": dt, "steps": 300}]
     code, out, stderr = run_child(unzipped20, cases)
     assert code == 0, f"child host died with {code}:\n{stderr[-3000:]}"
