@@ -1,9 +1,14 @@
 """`conefmu simulate` (issue 3, item 8): the CSV of t, a, F, stage, b_n and gauge strains, and
-the PNGs of the paper's figures 6-12. The CSV is compared with direct calls of `model`."""
+the PNGs of the paper's figures 6-12. The CSV is compared with direct calls of `model` and,
+for case 1, with the committed reference trajectory of tests/reference/ (issue 15, item 5),
+so a change of the physics fails here too, not only in the library's tests."""
 
 from __future__ import annotations
 
 import csv
+import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +43,38 @@ def run(tmp_path_factory):
                      "--out", str(out), "--plot", str(plots)])
     assert code == 0
     return out, plots
+
+
+def test_simulate_reproduces_the_reference_csv(tmp_path):
+    """Case 1 (N = 20, the library defaults) through the command line on the grid of
+    tests/reference/case1.csv: every column to 1e-7 of its largest value, the tolerance of
+    tests/test_reference.py (which says why)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "reference"))
+    import make_reference as ref
+    params, dt, steps = ref.CASES["case1"]
+    want = ref.load("case1")
+    out = tmp_path / "case1.csv"
+    argv = ["simulate", "--n-modes", str(ref.N_MODES), "--t-end", repr(steps * dt),
+            "--n-times", str(steps + 1), "--out", str(out),
+            "--beta-deg", repr(math.degrees(params["beta"]))]
+    for key in ("h", "V", "R", "E", "rho_s", "nu", "rho"):
+        argv += [f"--{key.replace('_', '-')}", repr(params[key])]
+    assert main(argv) == 0
+    header, data = _read(out)
+    col = {name: data[:, k] for k, name in enumerate(header)}
+    np.testing.assert_allclose(col["t [s]"], want["t"], rtol=1e-13, atol=1e-18)
+    pairs = {"a [m]": "a", "F [N]": "F", "stage [1]": "stage"}
+    pairs.update({f"b{n} [m]": f"b{n}" for n in range(1, ref.N_MODES + 1)})
+    for k, g in enumerate(ref.GAUGES, start=1):
+        pairs[f"w@x={g:.2f}R [m]"] = f"gauge{k}.w"
+        pairs.update({f"eps_{s}@x={g:.2f}R [1]": f"gauge{k}.eps_{s}" for s in ref.STRAINS})
+    bad = []
+    for mine, theirs in pairs.items():
+        scale = np.abs(want[theirs]).max()
+        err = np.abs(col[mine] - want[theirs]).max()
+        if not err <= 1e-7 * scale:
+            bad.append(f"{mine}: {err:.3g} of {scale:.3g}")
+    assert bad == []
 
 
 def test_registered():
