@@ -5,7 +5,8 @@ Checked against things outside the code: Hairer & Wanner's published RADAU5 cons
 its matrices T, T^-1 (the 3-stage method with its "hairer" scaling), the collocation order
 conditions, the observed
 convergence order on a linear oscillator with its exact solution, and the water-entry
-solution of the order-5 radau at a tight tolerance (another method)."""
+solution of the order-5 radau at a tight tolerance (another method on the same right-hand
+side: a check of the integrators, not of the physics)."""
 
 from __future__ import annotations
 
@@ -159,6 +160,9 @@ def reference():
 
 @pytest.mark.parametrize("method", ["radau9", "radau13"])
 def test_high_order_radau_matches_the_order_5_reference(reference, method):
+    """radau9 and radau13 against the order-5 radau at a tight tolerance: a test of the
+    integrators (all three step the code's own right-hand side), not of the physics, which
+    tests/test_independent.py checks from the paper's equations."""
     cone, ref = reference
     res = model.simulate(cone, 10, method=method, rtol=1e-8)
     for key in ("F", "a"):

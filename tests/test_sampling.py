@@ -101,7 +101,12 @@ def test_grouping_does_not_change_results(cone, method):
 @pytest.mark.parametrize("method", list(SETTINGS))
 def test_sampled_wetted_radius_solves_the_wagner_condition(cone, method):
     """(3.20) at the returned a and b, t = pi a / 4 + b.Q(a), is the requested time to 1e-13
-    at every impact-stage sample."""
+    at every impact-stage sample.
+
+    A test of the sampler (the inversion of t(a) on the steps' dense output), not of the
+    physics: b is the code's own. That the solution obeys the paper's (3.20) and (3.37) is
+    checked by tests/test_independent.py (test_reference_keeps_wagner_condition and the
+    integration from the paper's equations)."""
     solver = Solver(cone, N, **SETTINGS[method])
     times = np.linspace(0.0, 1.2 * cone.T_sc, 97)
     snaps = solver.sample(times)

@@ -228,7 +228,11 @@ def test_penetration_stage_exact(run12, case2):
 # ---------------------------------------------------------------- methods
 def test_default_method_agrees_with_paper_rk4(run12, case2):
     """The default method (rtol 1e-9) against the paper's RK4 at da = 1e-4 (converged to about
-    1e-13, NOTES): a(t), b(t), F within 1e-7 of the largest value of each over the run."""
+    1e-13, NOTES): a(t), b(t), F within 1e-7 of the largest value of each over the run.
+
+    A test of the integrator, not of the physics: both methods step the code's own right-hand
+    side (ImpactSystem). The equations (3.19), (3.20), (3.37) themselves are checked by
+    tests/test_independent.py, which integrates them from the paper with solve_ivp."""
     assert model.DEFAULT_METHOD == run12.solver.method
     rk4 = simulate(case2, N, t_eval=run12.t, method="paper-rk4", da=1e-4)
     assert abs(run12.t_star / rk4.t_star - 1.0) <= 1e-7
@@ -437,7 +441,12 @@ def loads(case2):
 def test_exact_force_formula(loads):
     """F = 2 pi (a B + sum b''_n f_n(a)) rho V^2 R^2 / sin(beta) with
     f_n(a) = int_0^a phi_0 psi_n r dr (3.10a), phi_0 = -(2/pi) sqrt(a^2 - r^2) (3.14b), by
-    quadrature; (3.39) integrated by hand."""
+    quadrature; (3.39) integrated by hand.
+
+    A test of the force's assembly (f_n by quadrature, the scale), not of the loads: it takes
+    B and b'' from the code. Those are checked independently by tests/test_independent.py
+    (b'' against finite differences of b' from its own integration, the force against the
+    pressure integrated over the wetted disc, the impulse against the fluid's momentum)."""
     cone = loads.cone
     psi = model.get_tables(N, cone.nu).modes.psi
     th, wt = _theta_rule()
