@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import dataclasses
 import json
 import math
 import os
@@ -81,8 +82,9 @@ MODAL = ("tests/test_independent.py", "tests/test_solver.py", "tests/test_refere
          "tests/test_cli_simulate.py", "tests/test_motion.py", "tests/test_modal_core.py")
 MOTION = ("tests/test_motion.py", "tests/test_cli_simulate.py", "tests/test_reference.py")
 MOTION_KERNEL = MOTION + ("tests/test_kernel_motion.py",)
-QUICK_TESTS = ("tests/test_solver.py::test_exact_force_formula",
-               "tests/test_solver.py::test_rigid_pressure_integrates_to_rigid_force")
+QUICK_TESTS = ("tests/test_reference.py::test_library_reproduces_the_reference[case1]",
+               "tests/test_reference.py::test_library_reproduces_the_reference[case2_V6]")
+QUICK_CASES = ("case1",)
 
 # Independent references (module docstring): file -> None (every test of the file) or the set
 # of test functions (parameters stripped) that are.
@@ -116,7 +118,6 @@ INDEPENDENT = {
         "test_first_contact_from_a_height",                          # closed form
         "test_free_drop_penetration_keeps_its_energy",               # conservation
         "test_the_pressure_integrated_over_the_wetted_disc_is_the_force",  # quadrature
-        "test_quasi_static_cone_under_a_braked_frame_against_its_closed_form",
     },
     "tests/test_modal_core.py": None,    # paper figures, mpmath, finite elements, quadrature
     "tests/test_robustness.py": {
@@ -350,8 +351,9 @@ def effect_cases():
     }
 
 
-def write_outputs(path: str) -> None:
-    """Run the effect cases with the `model` on sys.path and save their outputs (json)."""
+def write_outputs(path: str, only=None) -> None:
+    """Run the effect cases (those named in `only`, default all) with the `model` on sys.path
+    and save their outputs (json)."""
     import warnings
 
     import numpy as np
@@ -361,6 +363,8 @@ def write_outputs(path: str) -> None:
 
     out = {"_kernel": kernel.origin(), "_model": model.__file__}
     for name, (cone, N, kw) in effect_cases().items():
+        if only and name not in only:
+            continue
         t = np.linspace(0.0, 3.0 * cone.T_sc, 241)
         try:
             with warnings.catch_warnings():
@@ -450,11 +454,12 @@ def env_for(copy: Path, cache: Path, kernel: str) -> dict:
     return env
 
 
-def run_outputs(copy: Path, env: dict) -> dict:
+def run_outputs(copy: Path, env: dict, cases=None) -> dict:
     out = copy / "outputs.json"
-    proc = subprocess.run([sys.executable, str(copy / "bench" / "mutants.py"), "--_outputs",
-                           str(out)], cwd=copy, env=env, capture_output=True, text=True,
-                          timeout=1800)
+    cmd = [sys.executable, str(copy / "bench" / "mutants.py"), "--_outputs", str(out)]
+    if cases:
+        cmd += ["--_cases", *cases]
+    proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=1800)
     if proc.returncode != 0 or not out.exists():
         return {"_error": proc.stderr[-500:]}
     return json.loads(out.read_text())
@@ -487,20 +492,22 @@ class Baseline:
     cache: Path
     outputs: dict = field(default_factory=dict)
     failing: set = field(default_factory=set)
+    cases: tuple | None = None
 
 
-def baseline(work: Path, test_sets, log) -> Baseline:
+def baseline(work: Path, test_sets, log, cases=None, run_tests_too=True) -> Baseline:
+    """The unmutated copy: its outputs per kernel and the tests that fail on it already."""
     copy = make_copy(work / "baseline")
     cache = work / "baseline-cache"
-    b = Baseline(copy, cache)
+    b = Baseline(copy, cache, cases=cases)
     for kernel in sorted(test_sets):
-        outs = run_outputs(copy, env_for(copy, cache, kernel))
+        outs = run_outputs(copy, env_for(copy, cache, kernel), cases)
         if "_error" in outs:
             raise SystemExit(f"the unmutated copy does not run ({kernel}): {outs['_error']}")
         b.outputs[kernel] = outs
         log(f"baseline outputs ({kernel} kernel: {outs['_kernel']}, model from "
             f"{outs['_model']})")
-    for kernel, tests in test_sets.items():
+    for kernel, tests in test_sets.items() if run_tests_too else ():
         files = sorted(t for t in tests if not t.startswith("--deselect="))
         r = run_tests(copy, env_for(copy, cache, kernel), files)
         b.failing |= set(r["failed"])
@@ -521,7 +528,7 @@ def run_mutant(m: Mutant, base: Baseline, work: Path, tests=None) -> dict:
         else:
             shutil.copytree(base.cache, cache)
         env = env_for(copy, cache, m.kernel)
-        outs = run_outputs(copy, env)
+        outs = run_outputs(copy, env, base.cases)
         if "_error" in outs:
             eff = {"all": {"error": "the effect run crashed: " + outs["_error"][-150:]}}
         else:
@@ -617,12 +624,13 @@ def main(argv=None) -> int:
     ap.add_argument("--tests", nargs="+", metavar="FILE", help="test set for every mutant")
     ap.add_argument("--out", type=Path, help="write the table here (and its .json beside it)")
     ap.add_argument("--quick", action="store_true",
-                    help=f"smoke test: the mutant {QUICK!r} with a two-test set")
+                    help=f"smoke test: the mutant {QUICK!r}, case 1 and two tests")
     ap.add_argument("--work", type=Path, help="folder for the copies (default: a temp dir)")
     ap.add_argument("--_outputs", help=argparse.SUPPRESS)
+    ap.add_argument("--_cases", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args._outputs:
-        write_outputs(args._outputs)
+        write_outputs(args._outputs, args._cases)
         return 0
     names = [m.name for m in MUTANTS]
     if len(set(names)) != len(names):
@@ -633,8 +641,9 @@ def main(argv=None) -> int:
         return 0
     chosen = MUTANTS
     tests = tuple(args.tests) if args.tests else None
-    if args.quick:
-        chosen, tests = [m for m in MUTANTS if m.name == QUICK], tests or QUICK_TESTS
+    if args.quick:          # a Python-only mutant: the numpy kernel spares a compilation
+        chosen = [dataclasses.replace(m, kernel="numpy") for m in MUTANTS if m.name == QUICK]
+        tests = tests or QUICK_TESTS
     elif args.only:
         unknown = [n for n in args.only if n not in names]
         if unknown:
@@ -655,7 +664,9 @@ def main(argv=None) -> int:
         sets: dict = {}
         for m in chosen:
             sets.setdefault(m.kernel, set()).update(tests or m.tests)
-        base = baseline(work, sets, log)
+        # --quick: case 1 only, and no baseline test run (its two tests pass on main)
+        base = baseline(work, sets, log, QUICK_CASES if args.quick else None,
+                        run_tests_too=not args.quick)
         rows = []
         with concurrent.futures.ThreadPoolExecutor(max(1, args.jobs)) as pool:
             futures = {pool.submit(run_mutant, m, base, work, tests): m for m in chosen}
