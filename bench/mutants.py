@@ -70,17 +70,41 @@ THRESHOLD = 1e-3                       # 0.1 %: a smaller effect needs no test (
 OUTPUTS = ("a", "F", "w_max", "strain", "V")
 
 # ------------------------------------------------------------------ test sets
-# A mutant runs the tests that can see it (a full run of these files for each of 65 mutants
-# would take hours on two cores); "--deselect=" entries drop a slow test that cannot.
-_SLOW_STRAIN = "--deselect=tests/test_solver.py::test_membrane_strains_from_quadrature"
-IMPACT = ("tests/test_independent.py", "tests/test_solver.py", "tests/test_reference.py",
-          "tests/test_cli_simulate.py", "tests/test_motion.py", _SLOW_STRAIN)
-PENETRATION = IMPACT + (
-    "tests/test_robustness.py::test_penetration_stage_to_1000_T_sc_is_bounded_and_keeps_its_energy",)
-STRAIN = ("tests/test_solver.py", "tests/test_reference.py", "tests/test_cli_simulate.py")
-MODAL = ("tests/test_independent.py", "tests/test_solver.py", "tests/test_reference.py",
-         "tests/test_cli_simulate.py", "tests/test_motion.py", "tests/test_modal_core.py")
-MOTION = ("tests/test_motion.py", "tests/test_cli_simulate.py", "tests/test_reference.py")
+# A mutant runs the tests that can see it, chosen for cost: the whole physics suite for each
+# of 65 mutants would take hours on two shared cores (about 150 s of CPU a mutant).
+def _ids(path, *names):
+    return tuple(f"{path}::{n}" for n in names)
+
+
+SOLVER_PHYSICS = _ids("tests/test_solver.py", "test_rigid_limit",
+                      "test_case1_shell_deflects_less_than_half_the_plate",
+                      "test_case2_deflection_grows_more_than_4x_from_6_to_12",
+                      "test_penetration_stage_exact", "test_exact_force_formula",
+                      "test_improved_pressure_integrates_to_series_force",
+                      "test_rigid_pressure_integrates_to_rigid_force",
+                      "test_pressure_zero_on_dry_part")
+SOLVER_STRAIN = _ids("tests/test_solver.py", "test_strain_decomposition",
+                     "test_bending_strains_are_derivatives_of_w",
+                     "test_membrane_strains_from_quadrature", "test_clamped_edges",
+                     "test_convergence_strains")
+CLI_REFERENCE = ("tests/test_cli_simulate.py::test_simulate_reproduces_the_reference_csv",)
+IMPACT = ("tests/test_independent.py", "tests/test_reference.py") + SOLVER_PHYSICS + \
+    CLI_REFERENCE
+PENETRATION = IMPACT + ("tests/test_robustness.py::"
+                        "test_penetration_stage_to_1000_T_sc_is_bounded_and_keeps_its_energy"
+                        "[case1]",)
+STRAIN = ("tests/test_reference.py",) + SOLVER_STRAIN + CLI_REFERENCE
+MODAL = IMPACT + _ids("tests/test_modal_core.py", "test_dry_frequencies_case2_vs_paper",
+                      "test_dry_frequencies_case2_vs_abaqus", "test_mean_wet_dry_ratios_vs_paper",
+                      "test_dry_frequencies_vs_finite_elements")
+KERNEL_MIRROR = _ids("tests/test_kernel.py", "test_the_c_wagner_condition_mirrors_the_python_one",
+                     "test_the_newton_iteration_matches_the_numpy_code_on_one_step",
+                     "test_stage_tables_equal_the_hydrodynamic_tables",
+                     "test_end_point_kinematics_slope_and_jacobian_equal_the_numpy_ones",
+                     "test_compiled_and_numpy_runs_take_the_same_steps")
+MOTION = ("tests/test_motion.py",) + _ids("tests/test_cli_simulate.py",
+                                          "test_free_drop_columns_obey_newton",
+                                          "test_speed_csv_is_followed")
 MOTION_KERNEL = MOTION + ("tests/test_kernel_motion.py",)
 QUICK_TESTS = ("tests/test_reference.py::test_library_reproduces_the_reference[case1]",
                "tests/test_reference.py::test_library_reproduces_the_reference[case2_V6]")
@@ -181,8 +205,7 @@ def _m(name, file, old, new, equation, tests=IMPACT, kernel="c"):
 def _both(name, py_old, py_new, c_old, c_new, equation, file=W, tests=IMPACT):
     """The same change in the Python line (numpy kernel) and in its C mirror (the kernel)."""
     return [_m(name, file, py_old, py_new, equation, tests, "numpy"),
-            _m(name + " (C)", C, c_old, c_new, equation,
-               tuple(tests) + ("tests/test_kernel.py",), "c")]
+            _m(name + " (C)", C, c_old, c_new, equation, tuple(tests) + KERNEL_MIRROR, "c")]
 
 
 MUTANTS: list[Mutant] = [
@@ -508,8 +531,7 @@ def baseline(work: Path, test_sets, log, cases=None, run_tests_too=True) -> Base
         log(f"baseline outputs ({kernel} kernel: {outs['_kernel']}, model from "
             f"{outs['_model']})")
     for kernel, tests in test_sets.items() if run_tests_too else ():
-        files = sorted(t for t in tests if not t.startswith("--deselect="))
-        r = run_tests(copy, env_for(copy, cache, kernel), files)
+        r = run_tests(copy, env_for(copy, cache, kernel), sorted(tests))
         b.failing |= set(r["failed"])
         log(f"baseline tests ({kernel}): {r['total']} run, {len(r['failed'])} failing "
             f"{r['failed']} in {r['seconds']} s")
