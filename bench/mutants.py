@@ -142,6 +142,11 @@ INDEPENDENT = {
         "test_first_contact_from_a_height",                          # closed form
         "test_free_drop_penetration_keeps_its_energy",               # conservation
         "test_the_pressure_integrated_over_the_wetted_disc_is_the_force",  # quadrature
+        # second methods: the paper's constant-speed formulation (b, q), checked on its own
+        # by tests/test_independent.py, as the limit of the motion's (b, p, t); the elastic
+        # shell's dynamic solution as the stiff limit of the quasi-static model
+        "test_limits_reproduce_the_constant_speed_entry",
+        "test_a_stiff_shell_deflects_like_the_quasistatic_cone",
     },
     "tests/test_modal_core.py": None,    # paper figures, mpmath, finite elements, quadrature
     "tests/test_robustness.py": {
@@ -583,6 +588,17 @@ def _short(test_id: str) -> str:
     return f"{Path(path).stem.removeprefix('test_')}::{name}"
 
 
+def classify(row: dict) -> dict:
+    """The row's independent tests and verdict from its failed tests and effect, with the
+    current INDEPENDENT (so a table rewritten from saved rows uses the script's mapping)."""
+    row = dict(row)
+    row["independent"] = [f for f in row["failed"] if independent(f)]
+    row["killed"] = bool(row["failed"])
+    size = math.inf if row["effect"] == "inf" else row["effect"]
+    row["goal"] = size <= THRESHOLD or (len(row["failed"]) >= 2 and bool(row["independent"]))
+    return row
+
+
 def summary(rows) -> dict:
     return {"mutants": len(rows), "killed": sum(r["killed"] for r in rows),
             "survivors": [r["name"] for r in rows if not r["killed"]],
@@ -591,6 +607,7 @@ def summary(rows) -> dict:
 
 
 def write_table(rows, path: Path, command: str, seconds: float | None) -> None:
+    rows = [classify(r) for r in rows]
     s = summary(rows)
     lines = [
         "# Mutation testing of the physics",
@@ -648,6 +665,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help=f"smoke test: the mutant {QUICK!r}, case 1 and two tests")
     ap.add_argument("--work", type=Path, help="folder for the copies (default: a temp dir)")
+    ap.add_argument("--from-json", type=Path, metavar="FILE",
+                    help="run nothing: rewrite --out from saved rows (a .json written by "
+                         "--out, or its .partial.json), classified with the current lists")
     ap.add_argument("--_outputs", help=argparse.SUPPRESS)
     ap.add_argument("--_cases", nargs="+", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -660,6 +680,15 @@ def main(argv=None) -> int:
     if args.list:
         for m in MUTANTS:
             print(f"{m.name}\t{m.file}\t{m.equation}\t{m.kernel}")
+        return 0
+    if args.from_json:
+        saved = json.loads(args.from_json.read_text())
+        order = {n: i for i, n in enumerate(names)}
+        rows = sorted((r for r in saved["rows"] if r["name"] in order),
+                      key=lambda r: order[r["name"]])
+        if args.out:
+            write_table(rows, args.out, saved.get("command", "python bench/mutants.py"), None)
+        print("SUMMARY " + json.dumps(summary([classify(r) for r in rows])))
         return 0
     chosen = MUTANTS
     tests = tuple(args.tests) if args.tests else None
@@ -697,7 +726,9 @@ def main(argv=None) -> int:
                 rows.append(r)
                 if args.out:                     # so far: a long run killed midway keeps its rows
                     partial = Path(str(args.out) + ".partial.json")
-                    partial.write_text(json.dumps({"rows": rows}, indent=1) + "\n")
+                    partial.write_text(json.dumps({"command": "python bench/mutants.py " +
+                                                   " ".join(sys.argv[1:]) + " (partial)",
+                                                   "rows": rows}, indent=1) + "\n")
                 log(f"MUTANT {r['name']!r}: effect {_pct(r['effect'])} ({r['effect_where']}), "
                     f"{len(r['failed'])} failed ({len(r['independent'])} independent) of "
                     f"{r['tests_run']}, goal {'met' if r['goal'] else 'NOT met'}, "
@@ -717,6 +748,8 @@ def main(argv=None) -> int:
                           + rows, key=lambda r: order[r["name"]])
             command = old["command"] + f"; then `{command}`"
         write_table(rows, args.out, command, None if args.only else seconds)
+        Path(str(args.out) + ".partial.json").unlink(missing_ok=True)
+    rows = [classify(r) for r in rows]
     print("SUMMARY " + json.dumps({**summary(rows), "seconds": round(seconds, 1)}))
     return 0
 
