@@ -67,6 +67,10 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 THRESHOLD = 1e-3                       # 0.1 %: a smaller effect needs no test (issue 15)
+# A mutant can make the solver crawl (a sign change turning the shell unstable): its six
+# effect runs (a few seconds unmutated) are stopped after OUTPUTS_TIMEOUT and count as failed,
+# its test set after TESTS_TIMEOUT (counted as one failure, not as independent).
+OUTPUTS_TIMEOUT, TESTS_TIMEOUT = 240, 900
 OUTPUTS = ("a", "F", "w_max", "strain", "V")
 
 # ------------------------------------------------------------------ test sets
@@ -88,8 +92,18 @@ SOLVER_STRAIN = _ids("tests/test_solver.py", "test_strain_decomposition",
                      "test_membrane_strains_from_quadrature", "test_clamped_edges",
                      "test_convergence_strains")
 CLI_REFERENCE = ("tests/test_cli_simulate.py::test_simulate_reproduces_the_reference_csv",)
-IMPACT = ("tests/test_independent.py", "tests/test_reference.py") + SOLVER_PHYSICS + \
-    CLI_REFERENCE
+# tests/test_independent.py on three of its six cases (impulsive, dynamic, near breakdown):
+# the other three cost 13 s of CPU more a mutant (a numpy-kernel mutant about three times it)
+INDEPENDENT_3 = tuple(
+    f"tests/test_independent.py::{f}[{c}]"
+    for f in ("test_reference_keeps_wagner_condition", "test_trajectory_and_force_match_reference",
+              "test_default_tolerance_meets_target", "test_bddot_against_finite_differences",
+              "test_force_against_integrated_pressure", "test_improved_pressure_and_series_force",
+              "test_impulse_equals_fluid_momentum")
+    for c in ("case1", "case2_V12", "alu_4deg")) + \
+    _ids("tests/test_independent.py", "test_momentum_derivation[case1]",
+         "test_momentum_derivation[alu_4deg]")
+IMPACT = INDEPENDENT_3 + ("tests/test_reference.py",) + SOLVER_PHYSICS + CLI_REFERENCE
 PENETRATION = IMPACT + ("tests/test_robustness.py::"
                         "test_penetration_stage_to_1000_T_sc_is_bounded_and_keeps_its_energy"
                         "[case1]",)
@@ -487,7 +501,12 @@ def run_outputs(copy: Path, env: dict, cases=None) -> dict:
     cmd = [sys.executable, str(copy / "bench" / "mutants.py"), "--_outputs", str(out)]
     if cases:
         cmd += ["--_cases", *cases]
-    proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=1800)
+    try:
+        proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True,
+                              timeout=OUTPUTS_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        return {"_error": f"the six runs took over {OUTPUTS_TIMEOUT} s (the unmutated copy: "
+                          "a few seconds)"}
     if proc.returncode != 0 or not out.exists():
         return {"_error": proc.stderr[-500:]}
     return json.loads(out.read_text())
@@ -499,7 +518,12 @@ def run_tests(copy: Path, env: dict, tests) -> dict:
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-rf",
            f"--junitxml={xml}", *tests]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=3600)
+    try:
+        proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True,
+                              timeout=TESTS_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        return {"failed": [f"(the test set did not finish in {TESTS_TIMEOUT} s)"], "total": 0,
+                "seconds": TESTS_TIMEOUT, "returncode": None}
     wall = time.perf_counter() - t0
     failed, total = [], 0
     if xml.exists():
@@ -665,6 +689,9 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true",
                     help=f"smoke test: the mutant {QUICK!r}, case 1 and two tests")
     ap.add_argument("--work", type=Path, help="folder for the copies (default: a temp dir)")
+    ap.add_argument("--resume", action="store_true",
+                    help="run only the mutants without a row in the --out .json yet, and "
+                         "merge them in (a long run stopped midway)")
     ap.add_argument("--from-json", type=Path, metavar="FILE",
                     help="run nothing: rewrite --out from saved rows (a .json written by "
                          "--out, or its .partial.json), classified with the current lists")
@@ -690,6 +717,14 @@ def main(argv=None) -> int:
             write_table(rows, args.out, saved.get("command", "python bench/mutants.py"), None)
         print("SUMMARY " + json.dumps(summary([classify(r) for r in rows])))
         return 0
+    if args.resume:
+        if not (args.out and args.out.with_suffix(".json").exists()):
+            raise SystemExit("--resume needs --out with its .json written")
+        done = {r["name"] for r in json.loads(args.out.with_suffix(".json").read_text())["rows"]}
+        args.only = [n for n in names if n not in done]
+        if not args.only:
+            print("nothing to resume")
+            return 0
     chosen = MUTANTS
     tests = tuple(args.tests) if args.tests else None
     if args.quick:          # a Python-only mutant: the numpy kernel spares a compilation
@@ -739,7 +774,9 @@ def main(argv=None) -> int:
     rows.sort(key=lambda r: order[r["name"]])
     seconds = time.perf_counter() - t0
     if args.out:
-        command = "python bench/mutants.py " + " ".join(argv if argv is not None else sys.argv[1:])
+        command = "python bench/mutants.py " + " ".join(
+            a for a in (argv if argv is not None else sys.argv[1:]) if a not in (args.only or ())
+            or args.resume)
         json_path = args.out.with_suffix(".json")
         if args.only and json_path.exists():
             old = json.loads(json_path.read_text())
