@@ -3,7 +3,9 @@ the tree, and see (a) how much the outputs move and (b) which tests notice.
 
 Each mutant is one edit: a text `old` replaced by `new` in one file, `old` asserted to occur
 exactly once (a refactor that moves or rewrites the line makes this script fail loudly rather
-than skip the mutant silently). For each mutant, in a fresh copy of the repository (without
+than skip the mutant silently); a formula written twice in one file, in a step's stages and
+at its end point, is changed in both (`also`: else the stepper crawls on a system at odds
+with itself). For each mutant, in a fresh copy of the repository (without
 .venv, .git, caches and compiled kernels) with its own CONEFMU_CACHE_DIR:
 
 (a) the effect: `model.simulate` of the EFFECT_CASES in the mutated copy (a subprocess running
@@ -185,6 +187,9 @@ class Mutant:
     equation: str
     tests: tuple = IMPACT
     kernel: str = "c"            # "c": the compiled kernel runs; "numpy": CONEFMU_KERNEL=numpy
+    # the same formula written again in the same file (a step's stages and its end point):
+    # (old, new) pairs changed with it, else the stepper crawls on an inconsistent system
+    also: tuple = ()
 
     @property
     def fresh_tables(self) -> bool:
@@ -200,6 +205,9 @@ DEN_PY = "0.25 * math.pi + (dQ * b).sum(axis=-1)"
 RB_PY = "r_b = -k.K_alpha_b + (g * k.adot * k.num * (2.0 * a**2 / math.pi))[:, None] * Q"
 BDOT_PY = "k.bdot = _matvec(Minv, k.q - g * f)"
 SLOPE_PY = "np.concatenate([k.bdot, -_matvec(self.K_alpha, k.b)], axis=1)"
+POINT_PY = "slope = np.concatenate([k.bdot[0], -(self.K_alpha @ k.b[0])]) / k.adot[0]"
+BDOT_END_C = "bdot[r] = q[r] - gamma * f[r];"
+K_END_C = ("slope[N + r] = -kb / adot;", "u[N + r] = -kb / (adot * adot);")
 MASS_PY = "np.linalg.inv(self.eye + self.gamma * S)"
 MASS_C = "double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);"
 FORCE_PY = "F = 2.0 * math.pi * (a * B + (bddot * f).sum(axis=-1))"
@@ -217,14 +225,16 @@ SLOPE_M_PY = "-_matvec(self.K_alpha, k.b) - self.motion.gs * self.P,"
 QS_LOAD = "alpha * (vdot - gs) * P"
 
 
-def _m(name, file, old, new, equation, tests=IMPACT, kernel="c"):
-    return Mutant(name, file, old, new, equation, tuple(tests), kernel)
+def _m(name, file, old, new, equation, tests=IMPACT, kernel="c", also=()):
+    return Mutant(name, file, old, new, equation, tuple(tests), kernel, tuple(also))
 
 
-def _both(name, py_old, py_new, c_old, c_new, equation, file=W, tests=IMPACT):
+def _both(name, py_old, py_new, c_old, c_new, equation, file=W, tests=IMPACT, py_also=(),
+          c_also=()):
     """The same change in the Python line (numpy kernel) and in its C mirror (the kernel)."""
-    return [_m(name, file, py_old, py_new, equation, tests, "numpy"),
-            _m(name + " (C)", C, c_old, c_new, equation, tuple(tests) + KERNEL_MIRROR, "c")]
+    return [_m(name, file, py_old, py_new, equation, tests, "numpy", py_also),
+            _m(name + " (C)", C, c_old, c_new, equation, tuple(tests) + KERNEL_MIRROR, "c",
+               c_also)]
 
 
 MUTANTS: list[Mutant] = [
@@ -248,17 +258,21 @@ MUTANTS: list[Mutant] = [
        "(3.18), (3.19)", MODAL),
     # --- (3.19): M b' = q - gamma f, q' = -K b / alpha, M = I + gamma S
     *_both("(3.19) sign of gamma f", BDOT_PY, "k.bdot = _matvec(Minv, k.q + g * f)",
-           "Fi[r] = q[r] - gamma * fi[r];", "Fi[r] = q[r] + gamma * fi[r];", "(3.19)", IMP),
+           "Fi[r] = q[r] - gamma * fi[r];", "Fi[r] = q[r] + gamma * fi[r];", "(3.19)", IMP,
+           c_also=[(BDOT_END_C, BDOT_END_C.replace("- gamma", "+ gamma"))]),
     *_both("(3.19) gamma f x 1.05", BDOT_PY, "k.bdot = _matvec(Minv, k.q - 1.05 * g * f)",
            "Fi[r] = q[r] - gamma * fi[r];", "Fi[r] = q[r] - 1.05 * gamma * fi[r];", "(3.19)",
-           IMP),
+           IMP, c_also=[(BDOT_END_C, BDOT_END_C.replace("- gamma", "- 1.05 * gamma"))]),
     *_both("(3.19) stiffness K b / alpha x 1.05", SLOPE_PY,
            "np.concatenate([k.bdot, -1.05 * _matvec(self.K_alpha, k.b)], axis=1)",
            "Fi[N + r] = -acc * inv_adot;", "Fi[N + r] = -1.05 * acc * inv_adot;", "(3.19)",
-           IMP),
+           IMP, py_also=[(POINT_PY, POINT_PY.replace("-(self", "-1.05 * (self"))],
+           c_also=[(a, a.replace("-kb", "-1.05 * kb")) for a in K_END_C]),
     *_both("(3.19) sign of K b / alpha", SLOPE_PY,
            "np.concatenate([k.bdot, _matvec(self.K_alpha, k.b)], axis=1)",
-           "Fi[N + r] = -acc * inv_adot;", "Fi[N + r] = acc * inv_adot;", "(3.19)", IMP),
+           "Fi[N + r] = -acc * inv_adot;", "Fi[N + r] = acc * inv_adot;", "(3.19)", IMP,
+           py_also=[(POINT_PY, POINT_PY.replace("-(self", "(self"))],
+           c_also=[(a, a.replace("-kb", "kb")) for a in K_END_C]),
     *_both("(3.19) added mass gamma S x 1.05", MASS_PY,
            "np.linalg.inv(self.eye + 1.05 * self.gamma * S)", MASS_C,
            MASS_C.replace("gamma * Si", "1.05 * gamma * Si"), "(3.19)", IMP),
@@ -362,7 +376,10 @@ MUTANTS: list[Mutant] = [
        'frame = ((d["vdot"] + gs) * (d["stage"] > 0))', "(M7)", MOTION),
     _m("gs P x 1.05 in the C stage right-hand sides", C,
        "Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;",
-       "Fi[N + r] = -(acc + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL),
+       "Fi[N + r] = -(acc + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL,
+       also=[(a, a.replace("mo.gP[r]", "1.05 * mo.gP[r]"))
+             for a in ("slope[N + r] = -(kb + mo.gP[r]) / adot;",
+                       "u[N + r] = -(kb + mo.gP[r]) / (adot * adot);")]),
 ]
 
 QUICK = "force x 1.01"
@@ -472,16 +489,25 @@ def make_copy(dest: Path, source: Path = ROOT) -> Path:
     return dest
 
 
+def check_applies(m: Mutant, root: Path = ROOT) -> None:
+    """Fail unless each `old` of the mutant occurs exactly once in its file."""
+    text = (root / m.file).read_text()
+    for old, _ in ((m.old, m.new),) + m.also:
+        n = text.count(old)
+        if n != 1:
+            raise SystemExit(f"mutant {m.name!r}: {old!r} occurs {n} times in {m.file} "
+                             "(expected once): update bench/mutants.py")
+
+
 def apply(copy: Path, m: Mutant) -> int:
-    """Apply the mutant's edit; return its line number. Fails unless `old` occurs once."""
+    """Apply the mutant's edits; return the line number of the first."""
+    check_applies(m, copy)
     path = copy / m.file
     text = path.read_text()
-    n = text.count(m.old)
-    if n != 1:
-        raise SystemExit(f"mutant {m.name!r}: {m.old!r} occurs {n} times in {m.file} "
-                         "(expected once): update bench/mutants.py")
     line = text[:text.index(m.old)].count("\n") + 1
-    path.write_text(text.replace(m.old, m.new))
+    for old, new in ((m.old, m.new),) + m.also:
+        text = text.replace(old, new)
+    path.write_text(text)
     return line
 
 
@@ -736,10 +762,7 @@ def main(argv=None) -> int:
             raise SystemExit(f"unknown mutants {unknown}; see --list")
         chosen = [m for m in MUTANTS if m.name in args.only]
     for m in chosen:                                  # every edit applies, before any run
-        text = (ROOT / m.file).read_text()
-        if text.count(m.old) != 1:
-            raise SystemExit(f"mutant {m.name!r}: {m.old!r} occurs {text.count(m.old)} times "
-                             f"in {m.file} (expected once): update bench/mutants.py")
+        check_applies(m)
     t0 = time.perf_counter()
     work = Path(tempfile.mkdtemp(prefix="conefmu-mutants-", dir=args.work))
 

@@ -25,7 +25,7 @@ def test_every_mutant_applies_to_exactly_one_place():
     assert len(set(names)) == len(names)
     assert set(ISSUE_15) <= set(names)
     for m in mutants.MUTANTS:
-        assert (ROOT / m.file).read_text().count(m.old) == 1, (m.name, m.old)
+        mutants.check_applies(m)
         assert m.old != m.new and m.kernel in ("c", "numpy"), m.name
         # a C mutant runs the compiled kernel; a Python one with a C twin runs without it
         assert m.kernel == "c" or not m.file.endswith(".c"), m.name
