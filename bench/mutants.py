@@ -645,7 +645,8 @@ def classify(row: dict) -> dict:
     row["independent"] = [f for f in row["failed"] if independent(f)]
     row["killed"] = bool(row["failed"])
     size = math.inf if row["effect"] == "inf" else row["effect"]
-    row["goal"] = size <= THRESHOLD or (len(row["failed"]) >= 2 and bool(row["independent"]))
+    row["goal"] = bool(size <= THRESHOLD) or (len(row["failed"]) >= 2
+                                              and bool(row["independent"]))
     return row
 
 
