@@ -161,6 +161,8 @@ INDEPENDENT = {
         # second methods: the paper's constant-speed formulation (b, q), checked on its own
         # by tests/test_independent.py, as the limit of the motion's (b, p, t); the elastic
         # shell's dynamic solution as the stiff limit of the quasi-static model
+        "test_penetration_stage_against_an_integration_in_time",     # second method
+        "test_the_quasi_static_shell_is_in_equilibrium_with_its_loads",  # closed form
         "test_limits_reproduce_the_constant_speed_entry",
         "test_a_stiff_shell_deflects_like_the_quasistatic_cone",
     },

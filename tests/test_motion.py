@@ -409,3 +409,92 @@ def test_the_pressure_integrated_over_the_wetted_disc_is_the_force(kind, motion)
         r = a * np.sin(th)
         F_p = 2 * np.pi * np.sum(w * res.pressure(r)[i] * r * a * np.cos(th))
         assert abs(F_p / res.F[i] - 1.0) < (1e-9 if exact else 1e-3), (i, F_p, res.F[i])
+
+
+# ------------------------------------------- the stages after t* and the quasi-static shell
+@pytest.mark.parametrize("motion", [FreeDrop(5.0, g=9.81), _braking(CASE1, 2000.0)],
+                         ids=["free-drop", "braking"])
+def test_penetration_stage_against_an_integration_in_time(motion):
+    """After t* (a = 1, B = 0) the shell and the body obey (M16) at a = 1, written here from
+    the kinetic energy's Hessian (M17) and integrated in time with solve_ivp from the code's
+    state at t*:
+        M1 b'' - e v' = -K b / alpha - gs P,    e = P - gamma f(1), M1 = I + gamma S(1),
+        free drop: -(2 pi/gamma) e.b'' + (mu + 4/3) v' = mu G (gs = G);
+        prescribed speed: v'(t) given (gs = v'(t_c), the braked frame's -c T_sc / V).
+    The code solves them in closed form (wet modes of the Schur complement for the drop,
+    forced wet modes for the speed, penetration.py); b and v agree with the integration over
+    3 T_sc after t* (2 T_sc for the braking, whose samples end at
+    3 T_sc): measured 2026-12-22 5e-13 (b) and 7e-14 (v) for the drop, 3e-13 for the
+    braking; asserted 1e-9."""
+    cone, N = CASE1, 8
+    s = model.Solver(cone, N, motion=motion)
+    s.advance_to(1.2 * cone.T_sc)
+    pen = s.penetration
+    assert pen is not None
+    tab, gam, alpha = s.tables, cone.gamma, cone.alpha
+    P = _psi_moments_by_quadrature(tab)
+    e = P - gam * tab.hydro.f1
+    M1 = np.eye(N) + gam * tab.hydro.S1
+    K = tab.K(cone.delta)
+    free = isinstance(motion, FreeDrop)
+    G = 9.81 * cone.T_sc / cone.V
+    gs = G if free else -2000.0 * cone.T_sc / cone.V
+    A = np.zeros((N + 1, N + 1))
+    A[:N, :N], A[:N, N] = M1, -e
+    A[N, :N], A[N, N] = -(2 * np.pi / gam) * e, s.motion.mu + 4 / 3 if free else 0.0
+
+    def rhs(t, y):
+        b, bdot = y[:N], y[N:2 * N]
+        load = -K @ b / alpha - gs * P
+        if free:
+            x = np.linalg.solve(A, np.concatenate([load, [s.motion.mu * G]]))
+            bddot, vdot = x[:N], x[N]
+        else:
+            vdot = -2000.0 * cone.T_sc / cone.V               # the braking's v'
+            bddot = np.linalg.solve(M1, load + e * vdot)
+        return np.concatenate([bdot, bddot, [vdot]])
+
+    start = pen.inputs
+    t0 = start["t_star"]
+    y0 = np.concatenate([start["b_star"], start["bdot_star"], [start["v_star"]]])
+    end = t0 + 3.0 if free else 2.95          # the braking's samples end at 3 T_sc
+    tau = np.linspace(t0, end, 61)[1:]
+    sol = integrate.solve_ivp(rhs, (t0, tau[-1]), y0, method="DOP853", t_eval=tau,
+                              rtol=1e-12, atol=1e-14)
+    assert sol.success
+    snaps = s.sample(tau * cone.T_sc)
+    b = np.array([sn.b for sn in snaps]) / cone.w_scale
+    v = np.array([sn.V for sn in snaps]) / cone.V
+    assert all(sn.stage == 2 for sn in snaps)
+    assert _rel(b, sol.y[:N].T) < 1e-9, _rel(b, sol.y[:N].T)
+    assert _rel(v, sol.y[-1]) < 1e-9, _rel(v, sol.y[-1])
+
+
+@pytest.mark.parametrize("motion", [FreeDrop(5.0, g=9.81), _braking(CASE1, 2000.0)],
+                         ids=["free-drop", "braking"])
+def test_the_quasi_static_shell_is_in_equilibrium_with_its_loads(motion):
+    """model='quasistatic' with motion (M.10, M5): at every time after contact the static
+    shell carries the rigid cone's pressure and the frame's d'Alembert load,
+        (D + delta T) b = alpha gamma (a B Q(a) - v' f(a)) + alpha (v' - gs) P,
+    formed here from the tables (P by quadrature), B and v' from the run, gs from the inputs
+    (G for the drop, -c T_sc / V for the frame braked at c). Measured 2026-12-22: 1e-15 of
+    max |b|; asserted 1e-12."""
+    cone, N = CASE1, 8
+    t = np.linspace(0.0, 2.0 * cone.T_sc, 81)
+    res = model.simulate(cone, N, t_eval=t, model="quasistatic", motion=motion)
+    tab, gam, alpha = res.tables, cone.gamma, cone.alpha
+    P = _psi_moments_by_quadrature(tab)
+    K = tab.K(cone.delta)
+    free = isinstance(motion, FreeDrop)
+    gs = 9.81 * cone.T_sc / cone.V if free else -2000.0 * cone.T_sc / cone.V
+    wet = res.stage > 0
+    assert wet.sum() > 50
+    a = res.a[wet] / cone.R
+    B = res.snapshots.B_sing[wet]
+    vdot = res.acc[wet] * cone.T_sc / cone.V
+    Q, _, _, f = tab.hydro.at(np.minimum(a, 1.0))
+    load = alpha * gam * ((a * B)[:, None] * Q - vdot[:, None] * f) + \
+        alpha * (vdot - gs)[:, None] * P
+    b_own = np.linalg.solve(K, load.T).T
+    b = res.b[wet] / cone.w_scale
+    assert _rel(b, b_own) < 1e-12, _rel(b, b_own)
