@@ -659,9 +659,11 @@ def summary(rows) -> dict:
             "not_meeting_goal": [r["name"] for r in rows if not r["goal"]]}
 
 
-def write_table(rows, path: Path, command: str, seconds: float | None) -> None:
+def write_table(rows, path: Path, command: str, seconds: float | None, history=None) -> None:
     rows = [classify(r) for r in rows]
     s = summary(rows)
+    if history is None and path.with_suffix(".json").exists():
+        history = json.loads(path.with_suffix(".json").read_text()).get("history")
     lines = [
         "# Mutation testing of the physics",
         "",
@@ -684,6 +686,7 @@ def write_table(rows, path: Path, command: str, seconds: float | None) -> None:
         + (f" (not: {', '.join(s['not_meeting_goal'])})" if s["not_meeting_goal"] else "")
         + ".**",
         "",
+        *([f"History: {history}", ""] if history else []),
         "| mutation | where | equation | kernel | effect (largest: output, case) | failed | "
         "indep. | tests that failed (first 4) | goal |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -703,8 +706,10 @@ def write_table(rows, path: Path, command: str, seconds: float | None) -> None:
               "marked (C)). The per-case effects and the full lists of failed tests are in "
               f"`{path.with_suffix('.json').name}`.", ""]
     path.write_text("\n".join(lines))
-    path.with_suffix(".json").write_text(json.dumps({"command": command, "rows": rows},
-                                                    indent=1) + "\n")
+    saved = {"command": command, "rows": rows}
+    if history:
+        saved["history"] = history
+    path.with_suffix(".json").write_text(json.dumps(saved, indent=1) + "\n")
 
 
 # ------------------------------------------------------------------ main
