@@ -42,8 +42,13 @@ The goal (issue 15): every mutant whose effect exceeds 0.1 % on any output is ca
 least two tests, one of them independent.
 
 Run:   python bench/mutants.py [--only NAME ...] [--jobs N] [--tests FILE ...] [--out FILE]
+       python bench/mutants.py --out docs/validation.md --resume   (the mutants not run yet)
+       python bench/mutants.py --out docs/validation.md --from-json docs/validation.json
+                                                 (rewrite the table, run nothing)
        python bench/mutants.py --list
        python bench/mutants.py --quick          (one cheap mutant, a tiny test set: smoke test)
+Each mutant runs its own test set (IMPACT, STRAIN, MOTION, ... below: the tests that can see
+it, chosen for cost), --tests overrides it for all.
 It prints one line per mutant and a final `SUMMARY {json}` line (mutants, killed, survivors,
 goal_met, not_meeting_goal). With --out (docs/validation.md) it writes the table there and
 the rows as JSON beside it (validation.json); with --only the rows of the mutants run replace
