@@ -33,16 +33,8 @@ M_A = 4.0 * CASE1.rho * CASE1.R**3 / 3.0
 
 
 def errors(run, M):
-    """Largest errors relative to each signal's largest value; F away from t* (|t - t*| >
-    20 us), where the force drops by half and a sample between the two runs' t* would
-    measure the drop, not the error."""
-    ref = model.simulate(CASE1, 12, t_eval=np.r_[0.0, run.t], motion=model.FreeDrop(M),
-                         z0=1e-3)
-    far = np.abs(run.t - ref.t_star) > 2e-5
-    err = {k: float(np.abs(getattr(run, k) - getattr(ref, k)[1:]).max()
-                    / np.abs(getattr(ref, k)).max()) for k in ("V", "z")}
-    err["F"] = float(np.abs(run.F - ref.F[1:])[far].max() / np.abs(ref.F).max())
-    return err
+    """Against model.FreeDrop of case 1 from 1 mm, F away from t* (free_drop_errors)."""
+    return cosim.free_drop_errors(run, CASE1, M, z0=1e-3)
 
 
 def rel_diff(a, b):

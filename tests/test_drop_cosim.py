@@ -25,7 +25,7 @@ import model
 from conefmu import cosim
 from conefmu.build import build, build_body
 from conefmu.cosim import system
-from conefmu.cosim.run import CoupledRun, run_ssp_file
+from conefmu.cosim.run import CoupledRun, free_drop_errors, run_ssp_file
 from support.hosts import open_slave, set_values
 
 HERE = Path(__file__).resolve().parent
@@ -313,17 +313,8 @@ def test_two_fmus_in_one_execution_twenty_times(fmus):
 
 # ----------------------------------------------------------------- against the monolith
 def _errors(run: CoupledRun, M: float) -> dict:
-    """Largest errors against the free drop, relative to each signal's largest value; F
-    away from t* (|t - t*| > 20 us): the force drops by half at full wetting, and a sample
-    that falls between the two runs' t* (which differ by the coupling error) would measure
-    the drop, not the error (0.28 at a sample 5 ns before t*, step 5 us, measured)."""
-    ref = model.simulate(CASE1, 12, t_eval=np.r_[0.0, run.t], motion=model.FreeDrop(M),
-                         z0=1e-3)
-    far = np.abs(run.t - ref.t_star) > 2e-5
-    err = {k: float(np.abs(getattr(run, k) - getattr(ref, k)[1:]).max()
-                    / np.abs(getattr(ref, k)).max()) for k in ("V", "z")}
-    err["F"] = float(np.abs(run.F - ref.F[1:])[far].max() / np.abs(ref.F).max())
-    return err
+    """Against model.FreeDrop of case 1 from 1 mm, F away from t* (free_drop_errors)."""
+    return free_drop_errors(run, CASE1, M, z0=1e-3)
 
 
 def test_coupled_drop_at_mass_ratio_100_converges_to_the_free_drop(fmus, tmp_path):

@@ -3,10 +3,11 @@ with direct calls of `model`: out/demo.csv, out/*.png and the largest difference
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
+
+from ._common import overlay_plots, relative_differences, write_pairs_csv
 
 GAUGES = (0.25, 0.5, 0.75, 0.95)
 HELP = ("build the FMU, run it through fmpy for case 2 at V = 12 m/s and compare with the "
@@ -37,15 +38,9 @@ def run_demo(out="out", dist="dist", n_max: int = 20, stop_time: float = 0.04,
                                                      strains[name][:, k])
     for n in range(20):
         pairs[f"b[{n + 1}] [m]"] = (r[f"b[{n + 1}]"], direct.b[:, n])
-    diffs = {k: float(np.abs(f - d).max() / max(np.abs(d).max(), 1e-300))
-             for k, (f, d) in pairs.items()}
-    with open(out / "demo.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t [s]", "stage"] + [f"fmu {k}" for k in pairs] + [f"model {k}" for k in pairs])
-        for i in range(len(t)):
-            w.writerow([f"{t[i]:.9g}", int(r["stage"][i])]
-                       + [f"{v[0][i]:.12g}" for v in pairs.values()]
-                       + [f"{v[1][i]:.12g}" for v in pairs.values()])
+    diffs = relative_differences(pairs)
+    write_pairs_csv(out / "demo.csv", t, pairs, ("fmu", "model"),
+                    extra={"stage": [int(s) for s in r["stage"]]})
     _plots(out, t, pairs, cone)
     worst = max(diffs, key=diffs.get)
     print(f"wrote {out / 'demo.csv'} and {len(list(out.glob('*.png')))} plots in {out}/")
@@ -56,30 +51,11 @@ def run_demo(out="out", dist="dist", n_max: int = 20, stop_time: float = 0.04,
 
 
 def _plots(out, t, pairs, cone):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ms = t * 1e3
     groups = {"a.png": ["a [m]"], "F.png": ["F [N]"], "w_max.png": ["w_max [m]"],
               "gauge_strains.png": [k for k in pairs if k.startswith("gauge") and "outer" in k]}
-    for fname, keys in groups.items():
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for key in keys:
-            fmu, direct = pairs[key]
-            scale = 1e6 if "eps" in key else 1.0
-            label = key.replace(" [1]", "")
-            line, = ax.plot(ms, fmu * scale, lw=2, alpha=0.6, label=f"FMU {label}")
-            ax.plot(ms, direct * scale, "--", color="k", lw=0.8,
-                    label="model (direct)" if key == keys[0] else None)
-        ax.axvline(np.pi / 4 * cone.T_sc * 1e3, color="grey", lw=0.5)
-        ax.set_xlabel("t [ms]")
-        ax.set_ylabel("microstrain" if "gauge" in fname else keys[0])
-        ax.set_title(f"case 2, V = {cone.V:g} m/s: FMU through fmpy vs direct model")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=110)
-        plt.close(fig)
+    overlay_plots(out, t, pairs, groups, ("FMU", "model (direct)"),
+                  f"case 2, V = {cone.V:g} m/s: FMU through fmpy vs direct model",
+                  vline=np.pi / 4 * cone.T_sc)
 
 
 def add_arguments(parser) -> None:

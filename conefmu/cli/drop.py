@@ -4,13 +4,13 @@ out/drop.csv, out/drop_*.png and the largest difference printed."""
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
 import numpy as np
 
-from ._common import CliError, positive_int
+from ._common import (CliError, overlay_plots, positive_int, relative_differences,
+                      write_pairs_csv)
 
 HELP = ("run the coupled drop test (ConeFMU + DropBody) in libcosim against the monolithic "
         "free drop: out/drop.csv and plots")
@@ -54,14 +54,8 @@ def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
         for name in ("xx_inner", "xx_outer", "tt_inner", "tt_outer"):
             pairs[f"gauge{k + 1}.eps_{name} [1]"] = (run.strains[name][:, k],
                                                      eps[name][1:, k])
-    diffs = {k: float(np.abs(c - m).max() / max(np.abs(m).max(), 1e-300))
-             for k, (c, m) in pairs.items()}
-    with open(out / "drop.csv", "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["t [s]"] + [f"cosim {k}" for k in pairs] + [f"monolithic {k}" for k in pairs])
-        for i in range(len(run.t)):
-            w.writerow([f"{run.t[i]:.9g}"] + [f"{v[0][i]:.12g}" for v in pairs.values()]
-                       + [f"{v[1][i]:.12g}" for v in pairs.values()])
+    diffs = relative_differences(pairs)
+    write_pairs_csv(out / "drop.csv", run.t, pairs, ("cosim", "monolithic"))
     _plots(out, run.t, pairs, mass, step, scheme, algorithm)
     ratio = mass / (4.0 * cone.rho * cone.R**3 / 3.0)
     print(f"wrote {out / 'drop.csv'} and the plots drop_*.png in {out}/")
@@ -80,31 +74,12 @@ def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
 
 
 def _plots(out, t, pairs, mass, step, scheme, algorithm):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ms = t * 1e3
     groups = {"drop_V.png": ["V [m/s]"], "drop_z.png": ["z [m]"], "drop_F.png": ["F [N]"],
               "drop_gauge_strains.png": [k for k in pairs if k.startswith("gauge")
                                          and "xx_outer" in k]}
-    for fname, keys in groups.items():
-        fig, ax = plt.subplots(figsize=(7, 4))
-        for key in keys:
-            cosim_v, mono = pairs[key]
-            scale = 1e6 if "eps" in key else 1.0
-            label = key.replace(" [1]", "")
-            ax.plot(ms, cosim_v * scale, lw=2, alpha=0.6, label=f"libcosim {label}")
-            ax.plot(ms, mono * scale, "--", color="k", lw=0.8,
-                    label="model.FreeDrop (monolithic)" if key == keys[0] else None)
-        ax.set_xlabel("t [ms]")
-        ax.set_ylabel("microstrain" if "gauge" in fname else keys[0])
-        ax.set_title(f"coupled drop, case 1, M = {mass:g} kg: {scheme} exchange, "
-                     f"{algorithm}, step {step * 1e6:g} us", fontsize=9)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / fname, dpi=110)
-        plt.close(fig)
+    overlay_plots(out, t, pairs, groups, ("libcosim", "model.FreeDrop (monolithic)"),
+                  f"coupled drop, case 1, M = {mass:g} kg: {scheme} exchange, {algorithm}, "
+                  f"step {step * 1e6:g} us")
 
 
 def _positive(text: str) -> float:

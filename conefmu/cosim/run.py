@@ -37,7 +37,7 @@ import numpy as np
 
 from . import system
 
-__all__ = ["CoupledRun", "run_libcosim", "run_libcosim_many", "run_osp_config",
+__all__ = ["CoupledRun", "free_drop_errors", "run_libcosim", "run_libcosim_many", "run_osp_config",
            "run_fmpy_ssp", "run_ssp_file", "build_fmus", "STRAINS"]
 
 STRAINS = ("xx_inner", "xx_outer", "tt_inner", "tt_outer")
@@ -88,6 +88,25 @@ class CoupledRun:
 
 CONE_NAMES = _CONE_OUT + tuple(f"gauge{k}.eps_{s}" for k in range(1, 5) for s in STRAINS)
 BODY_NAMES = ("V", "z", "acc")
+
+
+
+def free_drop_errors(run: CoupledRun, cone, mass: float, z0: float, n_modes: int = 12,
+                     window: float = 2e-5) -> dict:
+    """The largest errors of a coupled run against the monolithic model.FreeDrop of `cone`
+    (body `mass` [kg], vertex `z0` [m] above the water, `n_modes`), each relative to the
+    signal's largest value: V, z, and F away from t* (|t - t*| > window [s]): the force drops
+    by half at full wetting, and a sample that falls between the two runs' t* (which differ
+    by the coupling error) would measure the drop, not the error (0.28 at a sample 5 ns
+    before t*, step 5 us, measured)."""
+    import model
+    ref = model.simulate(cone, n_modes, t_eval=np.r_[0.0, run.t], motion=model.FreeDrop(mass),
+                         z0=z0)
+    far = np.abs(run.t - ref.t_star) > window
+    err = {k: float(np.abs(getattr(run, k) - getattr(ref, k)[1:]).max()
+                    / np.abs(getattr(ref, k)).max()) for k in ("V", "z")}
+    err["F"] = float(np.abs(run.F - ref.F[1:])[far].max() / np.abs(ref.F).max())
+    return err
 
 
 def build_fmus(dest, n_max: int = 12) -> tuple[Path, Path]:

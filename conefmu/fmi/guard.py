@@ -171,6 +171,7 @@ class GuardMixin:
 
         def setup():
             self._require_phase("fmi2SetupExperiment", INSTANTIATED)
+            self.experiment_start = float(start_time or 0.0)
             self.on_setup_experiment(start_time, stop_time, tolerance)
 
         self._guard("setup_experiment", setup)

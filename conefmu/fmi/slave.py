@@ -88,6 +88,7 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         self._failures = 0
         self._init_error: Optional[str] = None  # set by the "defer" init_error_policy
         self._fmi_phase = INSTANTIATED  # FMI 2.0 co-simulation state, see _require_phase
+        self.experiment_start = 0.0  # [s], from fmi2SetupExperiment (before its hook)
         # Real outputs declared with slot=k read output_values[k]; the slave sets them all
         # at once with publish(). One list for the instance's life: the getters hold it.
         self.output_values: list = []

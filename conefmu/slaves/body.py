@@ -95,12 +95,8 @@ class DropBody(FmiSlave):
         self.output_values[:] = [self.V0, self.z0, self.g]
         self._body = None
         self._t_comm = 0.0
-        self._start_time = 0.0
 
     # -------------------------------------------------------------- hooks
-    def on_setup_experiment(self, start_time, stop_time, tolerance):
-        self._start_time = float(start_time or 0.0)
-
     def validate_parameters(self):
         super().validate_parameters()
         try:
@@ -111,7 +107,7 @@ class DropBody(FmiSlave):
 
     def on_exit_initialization(self):
         self._body = self._new_body
-        self._t_comm = self._start_time
+        self._t_comm = self.experiment_start
         self._publish()
 
     def step(self, current_time, step_size):
@@ -127,10 +123,10 @@ class DropBody(FmiSlave):
         try:
             if self.corrected:
                 Fr = self.F_rest + self.Pdot_e
-                body.step(current_time - self._start_time, step_size, F=Fr,
+                body.step(current_time - self.experiment_start, step_size, F=Fr,
                           m_added=self.m_added, F_rest=Fr)
             else:
-                body.step(current_time - self._start_time, step_size,
+                body.step(current_time - self.experiment_start, step_size,
                           F=self.F + self.Pdot_e)
             self._publish()
         except (ValueError, ArithmeticError) as exc:
@@ -155,7 +151,7 @@ class DropBody(FmiSlave):
         state = super().get_full_state()
         state.update(body=None if self._body is None else self._body.get_state(),
                      values=np.array(self.output_values), t_comm=self._t_comm,
-                     start_time=self._start_time)
+                     start_time=self.experiment_start)
         return state
 
     def set_full_state(self, state):
@@ -177,5 +173,5 @@ class DropBody(FmiSlave):
             self.validate_parameters()
             self._new_body.set_state(body)
             self._body = self._new_body
-        self._start_time, self._t_comm = start, t_comm
+        self.experiment_start, self._t_comm = start, t_comm
         self.publish(values)

@@ -176,9 +176,6 @@ class ConeFMUBase(FmiSlave):
         self._t_comm = 0.0
 
     # -------------------------------------------------------------- hooks
-    def on_setup_experiment(self, start_time, stop_time, tolerance):
-        self._start_time = float(start_time or 0.0)
-
     def validate_parameters(self):
         super().validate_parameters()
         try:
@@ -237,7 +234,7 @@ class ConeFMUBase(FmiSlave):
             np.stack(per_gauge, axis=-1).reshape(n_modes, 4 * _PER_GAUGE))
         self._momentum_op = self._solver.elastic_momentum_operator()
         self._values = np.zeros(len(self.output_values))
-        self._t_comm = getattr(self, "_start_time", 0.0)
+        self._t_comm = self.experiment_start
         if self.motion == "input":
             self._publish_body_only(self.V if self.start_at_V else self.V_in)
         else:
@@ -252,7 +249,7 @@ class ConeFMUBase(FmiSlave):
             raise SlaveError(f"doStep starts at t = {current_time} s but the last "
                              f"communication point is t = {self._t_comm} s")
         t_new = current_time + step_size
-        t0 = getattr(self, "_start_time", 0.0)
+        t0 = self.experiment_start
         if self.motion == "input":
             motion = self._solver.motion
             first = motion.last_input is None
@@ -296,7 +293,7 @@ class ConeFMUBase(FmiSlave):
         state = super().get_full_state()
         state.update(solver=None if self._solver is None else self._solver.get_state_data(),
                      values=np.array(self.output_values), stage=self._stage,
-                     t_comm=self._t_comm, start_time=getattr(self, "_start_time", 0.0))
+                     t_comm=self._t_comm, start_time=self.experiment_start)
         return state
 
     def set_full_state(self, state):
@@ -317,7 +314,7 @@ class ConeFMUBase(FmiSlave):
         params = [v for v in self.vars.values() if v.causality.name == "parameter"]
         before = [v.getter() for v in params]
         super().set_full_state(state)                   # checked; sets the parameters
-        self._start_time = start
+        self.experiment_start = start
         if solver is None:
             self._solver = None
         else:
