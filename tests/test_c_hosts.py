@@ -218,3 +218,29 @@ def test_minimal_host_reports_a_bad_parameter_and_goes_on(hosts, fmu, reference,
     assert errors and cause in errors[0], r.logs
     assert "exit_initialization_mode failed: " in errors[0]
     assert math.isclose(r.outputs["cone1"]["F"], reference["F"], rel_tol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def body_fmu(tmp_path_factory):
+    from conefmu.build import build_body
+    path = build_body(tmp_path_factory.mktemp("c_hosts_body"))
+    unzipped = tmp_path_factory.mktemp("c_hosts_body_x")
+    with zipfile.ZipFile(path) as z:
+        z.extractall(unzipped)
+    return unzipped
+
+
+def test_minimal_host_runs_the_drop_body_and_reports_a_bad_mass(hosts, body_fmu, warm_cache):
+    """DropBody in a host without Python: unconnected it falls freely (V = V0 + g t, z = z0 +
+    V0 t + g t^2 / 2, closed forms); a negative mass fails fmi2ExitInitializationMode with the
+    cause logged, beside a valid instance that runs to the end; the host exits normally."""
+    exe, env = hosts[0]["fmi_host"], hosts[1]
+    r = harness.run_host(exe, [body_fmu, STOP, STEP, "-n", 2, "--quiet", "mass=5.0",
+                               "V0=8.28", "z0=-0.001", "0:mass=-1.0"], warm_cache, env)
+    assert r.returncode == 2, r.describe()
+    assert len(r.fails) == 1 and "fmi2ExitInitializationMode" in r.fails[0], r.fails
+    assert any("mass" in ln for ln in r.logs if " Error " in ln), r.logs
+    (out,) = r.outputs.values()
+    t = round(STOP / STEP) * STEP
+    assert math.isclose(out["V"], 8.28 + 9.81 * t, rel_tol=1e-12)
+    assert math.isclose(out["z"], -0.001 + 8.28 * t + 0.5 * 9.81 * t * t, rel_tol=1e-10)
