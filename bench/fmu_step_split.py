@@ -7,9 +7,10 @@ load it here), so its own modules can be wrapped: CPU time (time.thread_time, on
 that makes the call) is summed per bucket, exclusive:
 
     Radau steps          model.Solver._take_step (the stepper, its kernel and checks)
-    root of (3.20)       model.Solver._wetted_radii (the wetted radius at the output time)
-    rest of states       model.Solver.states minus the two above (kinematics, b'', loads,
-                         SI units, the Snapshot)
+    output states        model.Solver._impact_states (the root of (3.20) at the output
+                         time and the kinematics there: one kernel call, or numpy)
+    rest of states       model.Solver._states (advance_to's body) minus the two above
+                         (the penetration stage, loads, SI units, the Snapshot)
     outputs              ConeFMUBase._publish (w_max, b, gauges, body into the slots)
     rest of doStep       FmiSlave.do_step minus the above (plumbing and checks)
     getters              FmiSlave.get_real / get_integer / get_boolean / get_string
@@ -170,8 +171,8 @@ def main(argv=None) -> int:
             import model.solver as M
             b.wrap(S.ConeFMUBase, "_publish", "outputs")
             b.wrap(M.Solver, "_take_step", "Radau steps")
-            b.wrap(M.Solver, "states", "rest of states")
-            b.wrap(M.Solver, "_wetted_radii", "root of (3.20)")
+            b.wrap(M.Solver, "_states", "rest of states")
+            b.wrap(M.Solver, "_impact_states", "output states")
         one_run()
         b.t.clear()
         b.tids.clear()
@@ -204,7 +205,7 @@ def main(argv=None) -> int:
         python = sum(b.t.values())
         fmu_threads = b.tids
         fmu_cpu = sum(cpu[t] for t in fmu_threads) * 1e-9
-        names = {"cone": ("Radau steps", "root of (3.20)", "rest of states", "outputs",
+        names = {"cone": ("Radau steps", "output states", "rest of states", "outputs",
                           "rest of doStep", "getters"),
                  "mass": ("rest of doStep", "getters"), "bare": ("doStep", "getters")}
         rows = [(k, b.t[k]) for k in names[args.kind]]

@@ -122,7 +122,10 @@ KERNEL_MIRROR = _ids("tests/test_kernel.py", "test_the_c_wagner_condition_mirror
                      "test_the_newton_iteration_matches_the_numpy_code_on_one_step",
                      "test_stage_tables_equal_the_hydrodynamic_tables",
                      "test_end_point_kinematics_slope_and_jacobian_equal_the_numpy_ones",
-                     "test_compiled_and_numpy_runs_take_the_same_steps")
+                     "test_compiled_and_numpy_runs_take_the_same_steps",
+                     "test_output_states_in_c_equal_a_root_and_kinematics_in_numpy[constant]",
+                     "test_output_states_in_c_equal_a_root_and_kinematics_in_numpy[free]",
+                     "test_output_states_in_c_equal_a_root_and_kinematics_in_numpy[prescribed]")
 MOTION = ("tests/test_motion.py",) + _ids("tests/test_cli_simulate.py",
                                           "test_free_drop_columns_obey_newton",
                                           "test_speed_csv_is_followed")
@@ -230,6 +233,13 @@ V_PY = "k.v = (Pi + (2 * math.pi / g) * (k.e * x1).sum(axis=1)) / k.m_eff"
 VDOT_PY = "k.vdot = (m.mu * m.G - 2 * math.pi * a * B"
 SLOPE_M_PY = "-_matvec(self.K_alpha, k.b) - self.motion.gs * self.P,"
 QS_LOAD = "alpha * (vdot - gs) * P"
+# the output path in C (radau_kernel.c impact_states): (3.35), (3.40), (M16), (3.20)
+RB_FORCING_C = "double c = gamma * adot * num * (2.0 * (a * a) / PI);"
+RB_C = "r_b[r] = -acc + c * Q[r] - (mot ? mo.gP[r] : 0.0);"
+B_C = "double B = (2.0 / PI) * a * adot * num;"
+VDOT_C = "vdot = (mo.mu * mo.G - 2 * PI * a * B"
+UV_C = "for (int r = 0; r < N; r++) bddot[r] += u[r] * vdot;"
+T_C = ("t = 0.25 * PI * x + bq + t0;", "double z = 0.25 * PI * a + bq;")
 
 
 def _m(name, file, old, new, equation, tests=IMPACT, kernel="c", also=()):
@@ -256,8 +266,9 @@ MUTANTS: list[Mutant] = [
            "double nu = v, de = PI_4;", "double nu = v, de = 1.01 * PI_4;", "(3.37)"),
     _m("C'(t*) without M (erratum 2 reverted)", PEN, CD0_PY,
        "self.Cdot0 = self.B.T @ bdot_star", "(3.21), NOTES erratum 2", PENETRATION),
-    _m("(3.35) forcing term x 1.05", IMP, RB_PY,
-       RB_PY.replace("(g * k.adot", "(1.05 * g * k.adot"), "(3.35)"),
+    *_both("(3.35) forcing term x 1.05", RB_PY,
+           RB_PY.replace("(g * k.adot", "(1.05 * g * k.adot"), RB_FORCING_C,
+           RB_FORCING_C.replace("gamma * adot", "1.05 * gamma * adot"), "(3.35)", IMP),
     _m("force x 1.01", LOADS, FORCE_PY, FORCE_PY.replace("F = 2.0", "F = 1.01 * 2.0"),
        "NOTES exact force"),
     _m("membrane stiffness delta T x 1.01", "model/core/tables.py",
@@ -284,23 +295,32 @@ MUTANTS: list[Mutant] = [
            "np.linalg.inv(self.eye + 1.05 * self.gamma * S)", MASS_C,
            MASS_C.replace("gamma * Si", "1.05 * gamma * Si"), "(3.19)", IMP),
     # --- (3.35): M b'' = -K b / alpha + gamma a' (2 a^2 / pi) Q (1 - Q.b')
-    _m("(3.35) stiffness K b / alpha x 1.05", IMP, RB_PY,
-       RB_PY.replace("-k.K_alpha_b", "-1.05 * k.K_alpha_b"), "(3.35)"),
-    _m("(3.35) sign of the forcing term", IMP, RB_PY,
-       RB_PY.replace(" + (g * k.adot", " - (g * k.adot"), "(3.35)"),
-    _m("(3.35) M^-1 dropped (b'' = r_b)", IMP, "k.bddot = _matvec(Minv, r_b)", "k.bddot = r_b",
-       "(3.35)"),
+    *_both("(3.35) stiffness K b / alpha x 1.05", RB_PY,
+           RB_PY.replace("-k.K_alpha_b", "-1.05 * k.K_alpha_b"), RB_C,
+           RB_C.replace("-acc", "-1.05 * acc"), "(3.35)", IMP),
+    *_both("(3.35) sign of the forcing term", RB_PY,
+           RB_PY.replace(" + (g * k.adot", " - (g * k.adot"), RB_C,
+           RB_C.replace("+ c * Q[r]", "- c * Q[r]"), "(3.35)", IMP),
+    *_both("(3.35) M^-1 dropped (b'' = r_b)", "k.bddot = _matvec(Minv, r_b)", "k.bddot = r_b",
+           "chol_solve(N, L, bddot);", "", "(3.35)", IMP),
     # --- (3.37) signs
     *_both("(3.37) sign of Q.b'", NUM_PY, "v + (Q * bdot).sum(axis=-1)",
            "nu -= Q[r] * bdot[r];", "nu += Q[r] * bdot[r];", "(3.37)"),
     *_both("(3.37) sign of Q'.b", DEN_PY, "0.25 * math.pi - (dQ * b).sum(axis=-1)",
            "de += dQ[r] * b[r];", "de -= dQ[r] * b[r];", "(3.37)"),
     # --- (3.40) B = (2/pi) a a' (1 - Q.b')
-    _m("(3.40) B x 1.05", LOADS, B_PY, "return 1.05 * (2.0 / math.pi) * a * adot * num", "(3.40)"),
-    _m("(3.40) sign of B", LOADS, B_PY, "return -(2.0 / math.pi) * a * adot * num", "(3.40)"),
+    *_both("(3.40) B x 1.05", B_PY, "return 1.05 * (2.0 / math.pi) * a * adot * num", B_C,
+           "double B = 1.05 * (2.0 / PI) * a * adot * num;", "(3.40)", LOADS),
+    *_both("(3.40) sign of B", B_PY, "return -(2.0 / math.pi) * a * adot * num", B_C,
+           "double B = -(2.0 / PI) * a * adot * num;", "(3.40)", LOADS),
     # --- (3.20) t = pi a / 4 + b.Q
     _m("(3.20) b.Q x 1.05", W, T_PY,
        "return 0.25 * math.pi * np.asarray(a) + 1.05 * (b * Q).sum(axis=-1)", "(3.20)"),
+    _m("(3.19) gamma f x 1.05 in the C output", C, "bdot[r] = Y[N + r] - gamma * f[r];",
+       "bdot[r] = Y[N + r] - 1.05 * gamma * f[r];", "(3.19)", tuple(IMPACT) + KERNEL_MIRROR),
+    _m("(3.20) b.Q x 1.05 in the C output root", C, T_C[0], T_C[0].replace("+ bq", "+ 1.05 * bq"),
+       "(3.20)", tuple(IMPACT) + KERNEL_MIRROR,
+       also=[(T_C[1], T_C[1].replace("+ bq", "+ 1.05 * bq"))]),
     _m("(3.20) sign of b.Q", W, T_PY,
        "return 0.25 * math.pi * np.asarray(a) - (b * Q).sum(axis=-1)", "(3.20)"),
     # --- (3.21) the penetration stage's start
@@ -338,10 +358,12 @@ MUTANTS: list[Mutant] = [
        MOTION, "numpy"),
     _m("modal momentum in v x 1.05", IMP, V_PY, V_PY.replace("(Pi + (2", "(Pi + 1.05 * (2"),
        "(M21)", MOTION, "numpy"),
-    _m("free-drop v' force term x 1.05", IMP, VDOT_PY,
-       "k.vdot = (m.mu * m.G - 1.05 * 2 * math.pi * a * B", "(M16)", MOTION),
-    _m("u v' in b'' x 1.05", IMP, "k.bddot = k.bddot + k.u * k.vdot[:, None]",
-       "k.bddot = k.bddot + 1.05 * k.u * k.vdot[:, None]", "(M16)", MOTION),
+    *_both("free-drop v' force term x 1.05", VDOT_PY,
+           "k.vdot = (m.mu * m.G - 1.05 * 2 * math.pi * a * B", VDOT_C,
+           "vdot = (mo.mu * mo.G - 1.05 * 2 * PI * a * B", "(M16)", IMP, MOTION),
+    *_both("u v' in b'' x 1.05", "k.bddot = k.bddot + k.u * k.vdot[:, None]",
+           "k.bddot = k.bddot + 1.05 * k.u * k.vdot[:, None]", UV_C,
+           UV_C.replace("+= u[r]", "+= 1.05 * u[r]"), "(M16)", IMP, MOTION),
     _m("slope of the time unknown x 1.05", IMP, "np.ones((len(k.a), 1))], axis=1)",
        "1.05 * np.ones((len(k.a), 1))], axis=1)", "(M22)", MOTION, "numpy"),
     _m("added-mass term of F x 1.05", LOADS, "F + added_mass(a) * vdot",
@@ -365,8 +387,8 @@ MUTANTS: list[Mutant] = [
     _m("gs P in the impact stage's dp/da x 1.05", IMP, SLOPE_M_PY,
        "-_matvec(self.K_alpha, k.b) - 1.05 * self.motion.gs * self.P,", "(M22)", MOTION,
        "numpy"),
-    _m("sign of gs P in r_b", IMP, "r_b = r_b - m.gs * self.P", "r_b = r_b + m.gs * self.P",
-       "(M13)", MOTION),
+    *_both("sign of gs P in r_b", "r_b = r_b - m.gs * self.P", "r_b = r_b + m.gs * self.P",
+           RB_C, RB_C.replace("- (mot ?", "+ (mot ?"), "(M13)", IMP, MOTION),
     _m("sign of gs in the quasi-static load", LOADS, QS_LOAD, "alpha * (vdot + gs) * P",
        "(M.10), (M5)", MOTION),
     _m("gs P of the free-drop penetration x 1.05", PEN,

@@ -30,6 +30,7 @@ from .dynamics.penetration import penetration
 from .dynamics.rigid import rigid_contact_end, rigid_motion
 from .dynamics.wagner import WagnerBreakdown
 from .integrate import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options, make_stepper
+from .integrate.kernel import OutputKernel
 from .integrate.state_data import (step_from_data, step_to_data, stepper_from_data,
                                    stepper_to_data)
 
@@ -151,6 +152,8 @@ class Solver:
         self.system = ImpactSystem(self.tables, self.alpha, self.gamma, self.delta,
                                    self.motion)
         self.closed_form = model in ("quasistatic", "rigid")
+        # the impact stage's output times in C where the kernel is loaded (numpy otherwise)
+        self._output = None if self.closed_form else OutputKernel.for_system(self.system)
         self.t_star = None                   # end of the impact stage (dimensionless)
         self.stepper = None
         self._options = options
@@ -206,8 +209,9 @@ class Solver:
 
         Each time is read from the step that covers it; the conversion of the times into
         states is batched: the root t(a) = tau (3.20) for all the impact-stage times together
-        (`_wetted_radii`), then the kinematics and the penetration stage over all of them,
-        in chunks that bound the memory (the steps covering some time are kept until then).
+        (`_wetted_radii`), then the kinematics and the penetration stage over all of them
+        (with the compiled kernel the root and the kinematics of every impact-stage time are
+        one C call, `_compiled_states`), in chunks that bound the memory (the steps covering some time are kept until then).
         Every time is computed from its own values only, so how the caller groups the times
         into calls does not change the results."""
         return self._states(check_times(times))
@@ -439,6 +443,9 @@ class Solver:
 
     def _impact_states(self, tau: np.ndarray, groups: list, start: int) -> dict:
         N, K = self.n_modes, len(tau)
+        compiled = self._compiled_states(tau, groups, start)
+        if compiled is not None:
+            return compiled
         a, Y = self._wetted_radii(tau, groups, start)
         k = self.system.kinematics(a, Y, accel=True)
         return {"stage": np.ones(K, dtype=int), "t": tau, "a": a, "adot": k.adot,
@@ -446,6 +453,29 @@ class Solver:
                 "B": loads.singular_coefficient(a, k.adot, k.num),                  # (3.40)
                 "K_alpha_b": k.K_alpha_b, "v": np.broadcast_to(k.v, (K,)),
                 "vdot": np.broadcast_to(k.vdot, (K,)), "z": k.z}
+
+    def _compiled_states(self, tau: np.ndarray, groups: list, start: int) -> dict | None:
+        """`_impact_states` in one call of the kernel (OutputKernel: the same root of (3.20)
+        and kinematics, the arithmetic in C), or None where it does not apply (no kernel,
+        scipy's dense output)."""
+        if self._output is None:
+            return None
+        K = len(tau)
+        steps, ends, step_of = [], [], np.empty(K, dtype=np.intc)
+        for step, t0, t1, i, j in groups:
+            i, j = max(i - start, 0), min(j - start, K)
+            if j <= i:
+                continue
+            if step.coef is None:
+                return None
+            step_of[i:j] = len(steps)
+            steps.append(step)
+            ends.append((step.a0, step.a1, t0, t1))
+        d = self._output.states(tau, steps, ends, step_of)
+        return {"stage": np.ones(K, dtype=int), "t": tau, "a": d["a"], "adot": d["adot"],
+                "b": d["b"], "bdot": d["bdot"], "bddot": d["bddot"], "f": d["f"],
+                "B": d["B"], "K_alpha_b": d["K_alpha_b"], "v": d["v"], "vdot": d["vdot"],
+                "z": d["z"]}
 
     def _penetration_states(self, tau: np.ndarray) -> dict:
         K = len(tau)

@@ -296,3 +296,41 @@ def test_order_5_radau_is_not_affected():
     calibrated on it, model.analysis.fidelity)."""
     solver = model.Solver(model.Cone.case2(12.0), 8, method="radau")
     assert solver.stepper.backend.name == "numpy" and solver.stepper.stages == 3
+
+
+@pytest.mark.parametrize("motion", ["constant", "free", "prescribed"])
+def test_output_states_in_c_equal_a_root_and_kinematics_in_numpy(motion):
+    """The impact stage at output times (radau_kernel.c impact_states, what Solver.states
+    and advance_to call with the kernel): inside the solver's last step, at its two ends and
+    between, against scipy's brentq on t(a) = tau (3.20) with the step's dense output, then
+    ImpactSystem.kinematics with the accelerations and B (3.40): every field to rounding."""
+    from scipy.optimize import brentq
+
+    from model.dynamics import loads
+    cone = model.Cone.case2(12.0)
+    motions = {"constant": None, "free": model.FreeDrop(300.0),
+               "prescribed": model.PrescribedSpeed(lambda t: 12.0 - 900.0 * t)}
+    solver = model.Solver(cone, 20, motion=motions[motion])
+    solver.advance_to(0.5 * cone.T_sc)
+    system, step = solver.system, solver.step
+    t0, t1 = solver.t_step_start, solver.t_step_end
+    taus = np.concatenate([[t0, t1], t0 + (t1 - t0) * np.linspace(0.01, 0.99, 9)])
+    out = kernel.OutputKernel(system).states(taus, [step], [(step.a0, step.a1, t0, t1)],
+                                             np.zeros(len(taus), dtype=np.intc))
+
+    def t_of(a):
+        return float(system.time(np.array([a]), step.y_many([a]))[0])
+    a = np.array([brentq(lambda x, tau=tau: t_of(x) - tau, step.a0, step.a1, xtol=1e-15,
+                         rtol=1e-15) if t0 < tau < t1 else (step.a0 if tau <= t0 else step.a1)
+                  for tau in taus])
+    k = system.kinematics(a, step.y_many(a), accel=True)
+    ref = {"a": a, "adot": k.adot, "num": k.num, "z": k.z, "b": k.b, "bdot": k.bdot,
+           "bddot": k.bddot, "f": k.f, "K_alpha_b": k.K_alpha_b,
+           "v": np.broadcast_to(k.v, a.shape), "vdot": np.broadcast_to(k.vdot, a.shape),
+           "B": loads.singular_coefficient(a, k.adot, k.num)}
+    for name, x in ref.items():
+        scale = max(np.abs(x).max(), 1e-300)
+        assert np.abs(out[name] - x).max() <= 1e-12 * scale, name
+    assert abs(out["a"][0] - step.a0) == 0 and abs(out["a"][1] - step.a1) == 0
+    if motion != "constant":
+        assert np.ptp(ref["v"]) > 0 and np.abs(ref["vdot"]).min() > 0

@@ -37,7 +37,8 @@ import numpy as np
 from ..core.cache import cache_dir
 from ..dynamics.motion import MotionError
 
-__all__ = ["lib", "available", "origin", "describe", "factor", "solve", "attempt", "stage_tables",
+__all__ = ["lib", "available", "OutputKernel", "origin", "describe", "factor", "solve",
+           "attempt", "stage_tables",
            "end_point", "stage_rhs", "wagner", "prescribed_speed", "MotionArrays",
            "build_library", "library_name", "SOURCE"]
 
@@ -123,6 +124,8 @@ def _load(path: Path):
         "wagner": [_i, _i] + [_p] * 7,
         "prescribed_speed": [_i] + [_p] * 4,
         "stage_rhs_at": [_i, _i, _p, _d] + [_p] * 12,
+        "impact_states": [_i, _i, _i] + [_p] * 6 + [_i, _i, _i] + [_p] * 8 + [_d, _d, _p, _p,
+                                                                           _p],
     }
     for name, argtypes in signatures.items():
         fn = getattr(cdll, name)
@@ -588,3 +591,74 @@ def prescribed_speed(motion: MotionArrays, t):
     if lib().prescribed_speed(len(t), motion.address(), _addr(t), _addr(v), _addr(vd)):
         raise ValueError("Radau kernel: not a prescribed speed with pieces")
     return v, vd
+
+
+class OutputKernel:
+    """The impact stage's states at output times in C (radau_kernel.c impact_states): the
+    root of (3.20) in the step that covers each time (Solver._wetted_radius), then
+    ImpactSystem.kinematics with the accelerations and B (3.40) there, in one call however
+    many times; the mirror of Solver._impact_states' numpy path, compared with it by
+    tests/test_kernel.py. Made by `for_system`; the steps must have polynomial dense output
+    (Step.coef) of one shape."""
+
+    COLUMNS = ("a", "adot", "num", "z", "v", "vdot", "B")
+
+    def __init__(self, system):
+        hydro, K_alpha, self.gamma, motion = system.compiled_inputs()
+        self.hydro = HydroArrays(hydro, K_alpha)
+        self.motion = None if motion is None else MotionArrays(motion, self.gamma)
+        # first contact, for t(a) at constant speed (with motion time is an unknown, and an
+        # input's contact is known only when it comes)
+        self.t0 = float(system.t0) if motion is None else 0.0
+        self.N, self.n = system.N, system.size
+
+    @classmethod
+    def for_system(cls, system):
+        """An OutputKernel for `system`, or None where the kernel is not loaded
+        (CONEFMU_KERNEL=numpy, no compiler) or the system is not one it evaluates."""
+        if not available() or getattr(system, "compiled_inputs", lambda: None)() is None:
+            return None
+        return cls(system)
+
+    def states(self, tau, steps, ends, step_of) -> dict:
+        """The states at the times tau (K,): time k in steps[step_of[k]], whose row of ends
+        is (a0, a1, t(a0), t(a1)). Returns the dict of Solver._impact_states."""
+        N, n = self.N, self.n
+        tau = np.ascontiguousarray(tau, dtype=float)
+        K = len(tau)
+        coefs = [np.ascontiguousarray(st.coef, dtype=float) for st in steps]
+        m = coefs[0].shape[0]
+        ys = [(np.ascontiguousarray(st.y0, dtype=float), np.ascontiguousarray(st.y1, dtype=float))
+              for st in steps]
+        for c, (y0, y1) in zip(coefs, ys, strict=True):
+            if c.shape != (m, n) or y0.shape != (n,) or y1.shape != (n,):
+                raise ValueError("impact_states: steps of different shapes")
+        pointers = np.array([[c.ctypes.data for c in coefs], [y[0].ctypes.data for y in ys],
+                             [y[1].ctypes.data for y in ys]], dtype=np.uintp)
+        ends = np.ascontiguousarray(ends, dtype=float)
+        step_of = np.ascontiguousarray(step_of, dtype=np.intc)
+        if ends.shape != (len(steps), 4) or step_of.shape != (K,):
+            raise ValueError("impact_states: inconsistent shapes")
+        if self.motion is not None and not self.motion.free and K:
+            self.motion.ensure(float(tau.max()))
+        width = len(self.COLUMNS) + n + 4 * N
+        out = np.empty((K, width))
+        hy = self.hydro
+        row, size = pointers.ctypes.data, pointers.itemsize * len(steps)
+        info = lib().impact_states(
+            K, N, m, _addr(tau), _addr(step_of), row, row + size, row + 2 * size, _addr(ends),
+            hy.P, hy.order, hy.G, *hy.tables, hy.Kalpha,
+            self.gamma, self.t0, None if self.motion is None else self.motion.address(),
+            None if self.motion is None else self.motion.P_address, _addr(out))
+        if info == -2:
+            raise MemoryError("impact_states: out of memory")
+        if info:
+            raise ArithmeticError("added-mass matrix I + gamma S is not positive definite")
+        d = {name: out[:, i] for i, name in enumerate(self.COLUMNS)}
+        o = len(self.COLUMNS)
+        Y = out[:, o:o + n]
+        d["b"] = Y[:, :N]
+        d["y"] = Y
+        for i, name in enumerate(("bdot", "bddot", "f", "K_alpha_b")):
+            d[name] = out[:, o + n + i * N:o + n + (i + 1) * N]
+        return d

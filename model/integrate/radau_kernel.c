@@ -534,6 +534,127 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
     return status;
 }
 
+/* The panel of x (the last break <= x, clipped to the P panels: ChebyshevPanels.locate). */
+static int panel_of(double x, int P, const double *breaks)
+{
+    int lo = 0, hi = P;
+    while (hi - lo > 1) {
+        int mid = (lo + hi) / 2;
+        if (breaks[mid] <= x) lo = mid; else hi = mid;
+    }
+    return lo;
+}
+
+/* Chebyshev basis T_0..T_{nb-1} at x on the panel [lo, hi] (x clipped to it), by the
+   three-term recurrence (ChebyshevPanels.basis computes cos(k arccos t): equal to rounding). */
+static void cheb_basis(double x, double lo, double hi, int nb, double *T)
+{
+    double t = (2.0 * x - lo - hi) / (hi - lo);
+    t = t < -1.0 ? -1.0 : (t > 1.0 ? 1.0 : t);
+    T[0] = 1.0;
+    if (nb > 1) T[1] = t;
+    for (int k = 2; k < nb; k++) T[k] = 2.0 * t * T[k - 1] - T[k - 2];
+}
+
+/* The hydrodynamic tables, as stage_tables reads them. */
+typedef struct {
+    int N, P, order, G;
+    const double *breaks, *coef_QdQ, *coef_Q, *S_breaks, *f_breaks, *gs, *gw;
+} Hydro;
+
+/* Q(x) alone (HydroTables.Q), from coef_Q; T holds order + 1 doubles of scratch. */
+static void hydro_Q(const Hydro *hy, double x, double *Q, double *T)
+{
+    int nb = hy->order + 1, N = hy->N, j = panel_of(x, hy->P, hy->breaks);
+    cheb_basis(x, hy->breaks[j], hy->breaks[j + 1], nb, T);
+    const double *c0 = hy->coef_Q + (size_t)j * nb * N;
+    for (int r = 0; r < N; r++) Q[r] = 0.0;
+    for (int k = 0; k < nb; k++) {
+        const double *row = c0 + (size_t)k * N;
+        for (int r = 0; r < N; r++) Q[r] += T[k] * row[r];
+    }
+}
+
+/* Q, Q', f, S and L (the lower Cholesky factor of M = I + gamma S, row-major) at one point x
+   (HydroTables.at, ImpactSystem.tables_at). T is scratch of nb + G N + G doubles. Returns 1
+   if M is not positive definite (the tables are broken). */
+static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, double *dQi,
+                        double *fi, double *Si, double *Li, double *T)
+{
+    int nb = hy->order + 1, N = hy->N, G = hy->G;
+    double *Qg = T + nb, *wt = Qg + (size_t)G * N;
+    int j = panel_of(x, hy->P, hy->breaks);
+    double lo = hy->breaks[j], hi = hy->breaks[j + 1];
+    cheb_basis(x, lo, hi, nb, T);
+    const double *cq = hy->coef_QdQ + (size_t)j * nb * 2 * N;
+    for (int r = 0; r < N; r++) { Qi[r] = 0.0; dQi[r] = 0.0; }
+    for (int k = 0; k < nb; k++) {
+        const double *row = cq + (size_t)k * 2 * N;
+        for (int r = 0; r < N; r++) { Qi[r] += T[k] * row[2 * r]; dQi[r] += T[k] * row[2 * r + 1]; }
+    }
+    /* S and f: the break's values plus Gauss quadrature of (2/pi) x^2 Q Q^T over [lo, a] */
+    double half = 0.5 * (x - lo);
+    const double *c0 = hy->coef_Q + (size_t)j * nb * N;
+    for (int gq = 0; gq < G; gq++) {
+        double xg = lo + half * (hy->gs[gq] + 1.0);
+        double *q = Qg + (size_t)gq * N;
+        cheb_basis(xg, lo, hi, nb, T);
+        for (int r = 0; r < N; r++) q[r] = 0.0;
+        for (int k = 0; k < nb; k++) {
+            const double *row = c0 + (size_t)k * N;
+            for (int r = 0; r < N; r++) q[r] += T[k] * row[r];
+        }
+        wt[gq] = (2.0 / 3.14159265358979323846) * half * hy->gw[gq] * xg * xg;
+    }
+    const double *Sb = hy->S_breaks + (size_t)j * N * N, *fb = hy->f_breaks + (size_t)j * N;
+    for (int r = 0; r < N; r++) {
+        double acc = 0.0;
+        for (int gq = 0; gq < G; gq++) acc += wt[gq] * Qg[(size_t)gq * N + r];
+        fi[r] = fb[r] - acc;
+    }
+    for (int r = 0; r < N * N; r++) Si[r] = Sb[r];
+    for (int gq = 0; gq < G; gq++) {
+        const double *q = Qg + (size_t)gq * N;
+        for (int r = 0; r < N; r++) {
+            double v = wt[gq] * q[r];
+            double *Sr = Si + (size_t)r * N;
+            for (int c = r; c < N; c++) Sr[c] += v * q[c];
+        }
+    }
+    for (int r = 0; r < N; r++)
+        for (int c = 0; c < r; c++) Si[r * N + c] = Si[c * N + r];
+    /* Cholesky factor of M = I + gamma S, lower, row-major (M is symmetric positive
+       definite: a failure means the tables are broken) */
+    for (int r = 0; r < N; r++) {
+        for (int c = 0; c <= r; c++) {
+            double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);
+            for (int k = 0; k < c; k++) acc -= Li[r * N + k] * Li[c * N + k];
+            if (r == c) {
+                if (!(acc > 0.0)) return 1;
+                Li[r * N + r] = sqrt(acc);
+            } else {
+                Li[r * N + c] = acc / Li[c * N + c];
+            }
+        }
+        for (int c = r + 1; c < N; c++) Li[r * N + c] = 0.0;
+    }
+    return 0;
+}
+
+/* e = P - gamma f, u = M^-1 e and, with a free drop (mu finite, meff not NULL),
+   m_eff = mu + 4 x^3/3 - (2 pi/gamma) e.u at one point (ImpactSystem._velocities). */
+static void motion_point(int N, double gamma, double x, const double *fi, const double *Li,
+                         const double *Pm, double mu, double *ei, double *ui, double *meff)
+{
+    for (int r = 0; r < N; r++) { ei[r] = Pm[r] - gamma * fi[r]; ui[r] = ei[r]; }
+    chol_solve(N, Li, ui);
+    if (meff) {
+        double eu = 0.0;
+        for (int r = 0; r < N; r++) eu += ei[r] * ui[r];
+        *meff = mu + (4.0 / 3.0) * (x * x * x) - (2.0 * PI / gamma) * eu;
+    }
+}
+
 /* Q, Q', S, f and the Cholesky factor L of M = I + gamma S at the s points a (what
    HydroTables.at gives, and L where ImpactSystem.tables_at takes M^-1): Chebyshev panels
    of degree `order` for (Q, Q')
@@ -548,95 +669,16 @@ int stage_tables(int s, int N, int P, int order, int G, const double *a, const d
                  double *Q, double *dQ, double *f, double *S, double *L, const double *Pm,
                  double mu, double *e, double *u, double *meff)
 {
-    int nb = order + 1;
-    double *T = malloc(sizeof(double) * ((size_t)nb + (size_t)G * N + (size_t)G));
+    Hydro hy = {N, P, order, G, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs, gw};
+    double *T = malloc(sizeof(double) * ((size_t)order + 1 + (size_t)G * N + (size_t)G));
     if (!T) return -2;
-    double *Qg = T + nb, *wt = Qg + (size_t)G * N;
     int info = 0;
     for (int i = 0; i < s && !info; i++) {
-        double x = a[i];
-        int lo_i = 0, hi_i = P;                 /* the last break <= x, clipped to a panel */
-        while (hi_i - lo_i > 1) {
-            int mid = (lo_i + hi_i) / 2;
-            if (breaks[mid] <= x) lo_i = mid; else hi_i = mid;
-        }
-        int j = lo_i;
-        double lo = breaks[j], hi = breaks[j + 1];
-        double *Qi = Q + (size_t)i * N, *dQi = dQ + (size_t)i * N, *fi = f + (size_t)i * N;
-        double *Si = S + (size_t)i * N * N;
-        /* Chebyshev basis at t: T_k by the three-term recurrence */
-        double t = (2.0 * x - lo - hi) / (hi - lo);
-        t = t < -1.0 ? -1.0 : (t > 1.0 ? 1.0 : t);
-        T[0] = 1.0;
-        if (nb > 1) T[1] = t;
-        for (int k = 2; k < nb; k++) T[k] = 2.0 * t * T[k - 1] - T[k - 2];
-        const double *cq = coef_QdQ + (size_t)j * nb * 2 * N;
-        for (int r = 0; r < N; r++) { Qi[r] = 0.0; dQi[r] = 0.0; }
-        for (int k = 0; k < nb; k++) {
-            const double *row = cq + (size_t)k * 2 * N;
-            for (int r = 0; r < N; r++) { Qi[r] += T[k] * row[2 * r]; dQi[r] += T[k] * row[2 * r + 1]; }
-        }
-        /* S and f: the break's values plus Gauss quadrature of (2/pi) x^2 Q Q^T over [lo, a] */
-        double half = 0.5 * (x - lo);
-        const double *c0 = coef_Q + (size_t)j * nb * N;
-        for (int gq = 0; gq < G; gq++) {
-            double xg = lo + half * (gs[gq] + 1.0);
-            double tg = (2.0 * xg - lo - hi) / (hi - lo);
-            tg = tg < -1.0 ? -1.0 : (tg > 1.0 ? 1.0 : tg);
-            double *q = Qg + (size_t)gq * N;
-            T[0] = 1.0;
-            if (nb > 1) T[1] = tg;
-            for (int k = 2; k < nb; k++) T[k] = 2.0 * tg * T[k - 1] - T[k - 2];
-            for (int r = 0; r < N; r++) q[r] = 0.0;
-            for (int k = 0; k < nb; k++) {
-                const double *row = c0 + (size_t)k * N;
-                for (int r = 0; r < N; r++) q[r] += T[k] * row[r];
-            }
-            wt[gq] = (2.0 / 3.14159265358979323846) * half * gw[gq] * xg * xg;
-        }
-        const double *Sb = S_breaks + (size_t)j * N * N, *fb = f_breaks + (size_t)j * N;
-        for (int r = 0; r < N; r++) {
-            double acc = 0.0;
-            for (int gq = 0; gq < G; gq++) acc += wt[gq] * Qg[(size_t)gq * N + r];
-            fi[r] = fb[r] - acc;
-        }
-        for (int r = 0; r < N * N; r++) Si[r] = Sb[r];
-        for (int gq = 0; gq < G; gq++) {
-            const double *q = Qg + (size_t)gq * N;
-            for (int r = 0; r < N; r++) {
-                double v = wt[gq] * q[r];
-                double *Sr = Si + (size_t)r * N;
-                for (int c = r; c < N; c++) Sr[c] += v * q[c];
-            }
-        }
-        for (int r = 0; r < N; r++)
-            for (int c = 0; c < r; c++) Si[r * N + c] = Si[c * N + r];
-        /* Cholesky factor of M = I + gamma S, lower, row-major (M is symmetric positive
-           definite: a failure means the tables are broken) */
-        double *Li = L + (size_t)i * N * N;
-        for (int r = 0; r < N; r++) {
-            for (int c = 0; c <= r; c++) {
-                double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);
-                for (int k = 0; k < c; k++) acc -= Li[r * N + k] * Li[c * N + k];
-                if (r == c) {
-                    if (!(acc > 0.0)) { info = 1; break; }
-                    Li[r * N + r] = sqrt(acc);
-                } else {
-                    Li[r * N + c] = acc / Li[c * N + c];
-                }
-            }
-            if (info) break;
-            for (int c = r + 1; c < N; c++) Li[r * N + c] = 0.0;
-        }
-        if (info || !Pm) continue;
-        double *ei = e + (size_t)i * N, *ui = u + (size_t)i * N;
-        for (int r = 0; r < N; r++) { ei[r] = Pm[r] - gamma * fi[r]; ui[r] = ei[r]; }
-        chol_solve(N, Li, ui);
-        if (meff) {
-            double eu = 0.0;
-            for (int r = 0; r < N; r++) eu += ei[r] * ui[r];
-            meff[i] = mu + (4.0 / 3.0) * (x * x * x) - (2.0 * PI / gamma) * eu;
-        }
+        size_t o = (size_t)i * N, o2 = (size_t)i * N * N;
+        info = tables_point(&hy, gamma, a[i], Q + o, dQ + o, f + o, S + o2, L + o2, T);
+        if (!info && Pm)
+            motion_point(N, gamma, a[i], f + o, L + o2, Pm, mu, e + o, u + o,
+                         meff ? meff + i : NULL);
     }
     free(T);
     return info;
@@ -832,4 +874,137 @@ int radau_attempt(int s, int N, int m, double h, double h_prev, const void *cons
     free(filtered);
     out[3] = sqrt(sum / n);
     return 1;
+}
+
+/* y at x on a step with the polynomial dense output y = sum_j coef[j] s^j,
+   s = (x - a0) / (a1 - a0) (Step.y_many): Horner's rule, y0 at or before a0, y1 at or
+   after a1 (a1 wins if a0 = a1). */
+static void dense_at(int n, int m, const double *coef, const double *y0, const double *y1,
+                     double a0, double a1, double x, double *y)
+{
+    if (x >= a1) { memcpy(y, y1, sizeof(double) * (size_t)n); return; }
+    if (x <= a0) { memcpy(y, y0, sizeof(double) * (size_t)n); return; }
+    double s = (x - a0) / (a1 - a0);
+    const double *last = coef + (size_t)(m - 1) * n;
+    for (int j = 0; j < n; j++) y[j] = last[j];
+    for (int k = m - 2; k >= 0; k--) {
+        const double *c = coef + (size_t)k * n;
+        for (int j = 0; j < n; j++) y[j] = y[j] * s + c[j];
+    }
+}
+
+/* The impact stage at K output times (Solver._impact_states: the root of (3.20) by
+   Solver._wetted_radius, then ImpactSystem.kinematics with accel and B (3.40)), each time
+   tau[k] inside the step step_of[k]: steps have their dense output coef[i] (m x n), ends
+   y0[i], y1[i] (n) and ends[i] = (a0, a1, t(a0), t(a1)).
+
+   The root t(a) = tau: a safeguarded secant from the step's ends, through the last two
+   iterates while it stays inside the bracket, false position on the bracket otherwise,
+   bisection if that falls outside too; it stops on its residual, step or bracket, as
+   _wetted_radius does, operation for operation. t(a) = pi a / 4 + b.Q(a) + t0 at constant
+   speed (mot NULL), the time unknown y[2N] with motion (mot as read_motion reads it, Pm =
+   int psi r dr; a prescribed speed must be known at every tau: Pieces.ensure first).
+
+   out (K x (7 + n + 4N)), per time: a, a', num = v - Q.b', z (3.20), (M8), v, v', B (3.40),
+   y(a) (n), b' (N), b'' (3.35), (M16) (N), f(a) (N), K b / alpha (N).
+   Returns 0, 1 if I + gamma S is not positive definite, -2 out of memory. */
+int impact_states(int K, int N, int m, const double *tau, const int *step_of,
+                  const double *const *coef, const double *const *y0,
+                  const double *const *y1, const double *ends, int P, int order, int G,
+                  const double *breaks, const double *coef_QdQ, const double *coef_Q,
+                  const double *S_breaks, const double *f_breaks, const double *gs,
+                  const double *gw, const double *Kalpha, double gamma, double t0,
+                  const double *mot, const double *Pm, double *out)
+{
+    Hydro hy = {N, P, order, G, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs, gw};
+    Motion mo;
+    if (mot) read_motion(mot, &mo);
+    int n = 2 * N + (mot ? 1 : 0), width = 7 + n + 4 * N;
+    size_t nT = (size_t)order + 1 + (size_t)G * N + (size_t)G;
+    double *buf = malloc(sizeof(double) * (nT + 2 * (size_t)N * N + 6 * (size_t)N));
+    if (!buf) return -2;
+    double *T = buf, *S = T + nT, *L = S + (size_t)N * N, *Q = L + (size_t)N * N;
+    double *dQ = Q + N, *e = dQ + N, *u = e + N, *x1 = u + N, *r_b = x1 + N;
+    const double eps = 2.220446049250313e-16;
+    int info = 0;
+    for (int k = 0; k < K && !info; k++) {
+        int i = step_of[k];
+        const double *cf = coef[i], *ya = y0[i], *yb = y1[i], *en = ends + 4 * (size_t)i;
+        double tk = tau[k], lo = en[0], hi = en[1];
+        double g_lo = en[2] - tk, g_hi = en[3] - tk;
+        double *o = out + (size_t)k * width, *Y = o + 7, *bdot = Y + n, *bddot = bdot + N;
+        double *f = bddot + N, *Kab = f + N;
+        double a = g_hi <= 0 ? hi : lo;
+        dense_at(n, m, cf, ya, yb, en[0], en[1], a, Y);
+        if (g_hi > 0 && g_lo < 0) {                     /* Solver._wetted_radius */
+            double prev_a = lo, prev_g = g_lo, cur_a = hi, cur_g = g_hi;
+            for (int it = 0; it < 60; it++) {
+                double den = cur_g - prev_g;
+                double x = den != 0 ? cur_a - cur_g * (cur_a - prev_a) / den : NAN;
+                if (!(lo < x && x < hi)) {
+                    double fp = lo - g_lo * (hi - lo) / (g_hi - g_lo);
+                    x = (lo < fp && fp < hi) ? fp : 0.5 * (lo + hi);
+                }
+                dense_at(n, m, cf, ya, yb, en[0], en[1], x, Y);
+                double t;
+                if (mot) {
+                    t = Y[2 * N];
+                } else {                                                   /* (3.20) */
+                    hydro_Q(&hy, x, Q, T);
+                    double bq = 0.0;
+                    for (int r = 0; r < N; r++) bq += Y[r] * Q[r];
+                    t = 0.25 * PI * x + bq + t0;
+                }
+                double g = t - tk;
+                a = x;
+                if (g < 0) { lo = x; g_lo = g; }
+                else if (g > 0) { hi = x; g_hi = g; }
+                double step_size = fabs(x - cur_a);
+                prev_a = cur_a; prev_g = cur_g; cur_a = x; cur_g = g;
+                if (fabs(g) <= 2 * eps * tk || step_size <= 2 * eps * x || hi - lo <= 4 * eps * x)
+                    break;
+            }
+        }
+        /* ImpactSystem.kinematics(accel=True) at (a, Y) */
+        info = tables_point(&hy, gamma, a, Q, dQ, f, S, L, T);
+        if (info) break;
+        const double *b = Y;
+        double v = 1.0, vdot = 0.0, meff = 0.0;
+        if (!mot) {
+            for (int r = 0; r < N; r++) bdot[r] = Y[N + r] - gamma * f[r];
+            chol_solve(N, L, bdot);                                        /* (3.19) */
+        } else {
+            motion_point(N, gamma, a, f, L, Pm, mo.mu, e, u,
+                         mo.kind == FREE_DROP ? &meff : NULL);
+            velocities(N, &mo, L, e, u, meff, Y + N, Y[2 * N], x1, &v);    /* (M21) */
+            for (int r = 0; r < N; r++) bdot[r] = x1[r];
+            if (mo.kind != FREE_DROP) speed_at(&mo, Y[2 * N], &v, &vdot);
+        }
+        double num, den;
+        contact_speed(N, b, bdot, Q, dQ, v, &num, &den);                   /* (3.37), (M9) */
+        double adot = num / den, bq = 0.0;
+        for (int r = 0; r < N; r++) bq += b[r] * Q[r];
+        double z = 0.25 * PI * a + bq;                                     /* (3.20), (M8) */
+        double c = gamma * adot * num * (2.0 * (a * a) / PI);
+        for (int r = 0; r < N; r++) {
+            double acc = 0.0;
+            for (int j = 0; j < N; j++) acc += Kalpha[r * N + j] * b[j];
+            Kab[r] = acc;
+            r_b[r] = -acc + c * Q[r] - (mot ? mo.gP[r] : 0.0);
+            bddot[r] = r_b[r];
+        }
+        chol_solve(N, L, bddot);                                            /* (3.35) */
+        double B = (2.0 / PI) * a * adot * num;                             /* (3.40) */
+        if (mot) {
+            if (mo.kind == FREE_DROP) {                                     /* (M16) */
+                double ur = 0.0;
+                for (int r = 0; r < N; r++) ur += u[r] * r_b[r];
+                vdot = (mo.mu * mo.G - 2 * PI * a * B + mo.c2pg * ur) / meff;
+            }
+            for (int r = 0; r < N; r++) bddot[r] += u[r] * vdot;
+        }
+        o[0] = a; o[1] = adot; o[2] = num; o[3] = z; o[4] = v; o[5] = vdot; o[6] = B;
+    }
+    free(buf);
+    return info;
 }
