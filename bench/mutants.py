@@ -82,7 +82,7 @@ OUTPUTS = ("a", "F", "w_max", "strain", "V")
 
 # ------------------------------------------------------------------ test sets
 # A mutant runs the tests that can see it, chosen for cost: the whole physics suite for each
-# of 65 mutants would take hours on two shared cores (about 150 s of CPU a mutant).
+# of 76 mutants would take hours on two shared cores (about 150 s of CPU a mutant).
 def _ids(path, *names):
     return tuple(f"{path}::{n}" for n in names)
 
