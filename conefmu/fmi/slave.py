@@ -4,6 +4,7 @@ this package (guard.py, variables.py, xml.py, exit_hook.py)."""
 from __future__ import annotations
 
 import functools
+import math
 import sys
 import traceback
 from abc import abstractmethod
@@ -12,7 +13,7 @@ from typing import Any, Dict, Optional
 from pythonfmu import Fmi2Slave
 
 from .exit_hook import install_exit_workaround
-from .guard import ENTRY_POINTS, INSTANTIATED, GuardMixin, StepDiscard
+from .guard import ENTRY_POINTS, INSTANTIATED, GuardMixin, SlaveError, StepDiscard
 from .variables import VariablesMixin
 from .warn import route_warnings_to_fmi_logger
 from .xml import XmlMixin
@@ -125,3 +126,18 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
 
     def on_terminate(self) -> None:
         """Called from fmi2Terminate."""
+
+    # ---- helpers ---------------------------------------------------------------------
+
+    def check_step(self, ready: bool, current_time: float, step_size: float,
+                   t_comm: float) -> None:
+        """The checks a step makes before it moves anything: the instance is initialised
+        (`ready`), the step size is positive and finite, and the step starts at the last
+        communication point t_comm [s]; SlaveError (fmi2Fatal) naming what is wrong."""
+        if not ready:
+            raise SlaveError("doStep called before the FMU was initialised")
+        if not (step_size > 0 and math.isfinite(step_size)):
+            raise SlaveError(f"communication step size must be > 0, got {step_size}")
+        if abs(current_time - t_comm) > 1e-9 * max(1.0, abs(current_time)):
+            raise SlaveError(f"doStep starts at t = {current_time} s but the last "
+                             f"communication point is t = {t_comm} s")

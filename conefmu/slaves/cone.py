@@ -241,13 +241,7 @@ class ConeFMUBase(FmiSlave):
             self._publish(self._solver.advance_to(0.0))
 
     def step(self, current_time, step_size):
-        if self._solver is None:
-            raise SlaveError("doStep called before the FMU was initialised")
-        if not (step_size > 0 and math.isfinite(step_size)):
-            raise SlaveError(f"communication step size must be > 0, got {step_size}")
-        if abs(current_time - self._t_comm) > 1e-9 * max(1.0, abs(current_time)):
-            raise SlaveError(f"doStep starts at t = {current_time} s but the last "
-                             f"communication point is t = {self._t_comm} s")
+        self.check_step(self._solver is not None, current_time, step_size, self._t_comm)
         t_new = current_time + step_size
         t0 = self.experiment_start
         if self.motion == "input":
