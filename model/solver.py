@@ -211,7 +211,8 @@ class Solver:
         states is batched: the root t(a) = tau (3.20) for all the impact-stage times together
         (`_wetted_radii`), then the kinematics and the penetration stage over all of them
         (with the compiled kernel the root and the kinematics of every impact-stage time are
-        one C call, `_compiled_states`), in chunks that bound the memory (the steps covering some time are kept until then).
+        one C call, `_compiled_states`), in chunks that bound the memory (the steps covering
+        some time are kept until then).
         Every time is computed from its own values only, so how the caller groups the times
         into calls does not change the results."""
         return self._states(check_times(times))

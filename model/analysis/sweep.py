@@ -270,15 +270,16 @@ class DesignScene:
     `scene_id` hashes the inputs that are not None: an optional input added later with
     default None (as `drop_mass`) leaves the ids, and so the journals, of existing sweeps
     unchanged."""
-    # the cone's inputs (model.core.cone.INPUTS, beta in degrees), the paper's case 2
-    h: float = 0.01
-    beta_deg: float = 10.0
-    V: float = 12.0
-    R: float = 1.0
-    E: float = 2.1e11
-    rho_s: float = 7850.0
-    nu: float = 0.3
-    rho: float = 1000.0
+    # the cone's inputs (model.core.cone.INPUTS, beta in degrees), with Cone's defaults (the
+    # paper's case 2)
+    h: float = Cone.h
+    beta_deg: float = math.degrees(Cone.beta)
+    V: float = Cone.V
+    R: float = Cone.R
+    E: float = Cone.E
+    rho_s: float = Cone.rho_s
+    nu: float = Cone.nu
+    rho: float = Cone.rho
     drop_mass: float | None = None
     """mass of a dropped body, frame and shell [kg] (model.FreeDrop, g = 9.81 m/s2, speed V
     at contact); None: the paper's constant speed V"""
