@@ -72,22 +72,35 @@ RATIOS = {"rigid": (0.05, 0.1, 0.2, 0.5, 0.8, 0.9, 1.0, 1.2, 2.0, 5.0, 10.0, 100
 DIVS = (1000, 300, 100, 30, 10)
 QUICK_RATIOS = {"rigid": (0.1, 0.5, 0.9, 1.2, 100.0), "elastic": (0.1, 100.0)}
 QUICK_DIVS = {"rigid": (1000, 100, 10), "elastic": (100,)}
-# name: (scheme, extrapolate, force)
-SCHEMES = {"plain": ("plain", 0, "F"),
-           "corrected_held": ("corrected", 0, "F"),
-           "corrected_linear": ("corrected", 1, "F"),
-           "plain_F_body": ("plain", 0, "F_body")}
+# name: (scheme, extrapolate, force, added mass of the corrected body)
+SCHEMES = {"plain": ("plain", 0, "F", "m_added"),
+           "corrected_held": ("corrected", 0, "F", "m_added"),
+           "corrected_linear": ("corrected", 1, "F", "m_added"),
+           "plain_F_body": ("plain", 0, "F_body", "m_added"),
+           # F_body extrapolated linearly; the interface mass (M41) with F_body
+           "plain_F_body_linear": ("plain", 1, "F_body", "m_added"),
+           "interface_held": ("corrected", 0, "F_body", "m_interface"),
+           "interface_linear": ("corrected", 1, "F_body", "m_interface")}
 SCHEMES_OF = {"rigid": ("plain", "corrected_held", "corrected_linear"),
-              "elastic": ("plain", "corrected_held", "corrected_linear", "plain_F_body"),
-              "libcosim": ("plain", "corrected", "ecco")}
-# the libcosim backend (the elastic cone as ConeFMU + DropBody): name -> (scheme, algorithm).
-# DropBody reads Pdot_e besides F: its plain exchange is the python "plain_F_body", its
-# corrected one (M + m_added) V' = M g - (F_rest + Pdot_e) the python corrected exchange
-# with force F_body ("corrected_F_body", held inputs: drop_parameters' extrapolate = 0)
-LIB_SCHEMES = {"plain": ("plain", "fixed"), "corrected": ("corrected", "fixed"),
-               "ecco": ("plain", "ecco")}
-SCHEMES["corrected_F_body"] = ("corrected", 0, "F_body")
-AGREE_WITH = {"plain": "plain_F_body", "corrected": "corrected_F_body"}
+              "elastic": ("plain", "corrected_held", "corrected_linear", "plain_F_body",
+                          "plain_F_body_linear", "interface_held", "interface_linear"),
+              "libcosim": ("plain", "corrected", "ecco", "plain_linear", "interface",
+                           "interface_linear")}
+# the corrected variants the headline keys choose from (the best of them)
+CORRECTED = ("corrected_held", "corrected_linear", "interface_held", "interface_linear")
+# the libcosim backend (the elastic cone as ConeFMU + DropBody): name -> (scheme, algorithm,
+# DropBody's extrapolate). DropBody reads Pdot_e besides F: its plain exchange is the python
+# "plain_F_body", its corrected one (M + m_added) V' = M g - (F_rest + Pdot_e) the python
+# corrected exchange with force F_body ("corrected_F_body"); "interface" connects the cone's
+# m_interface and F_rest_interface to the body's m_added and F_rest (M41)
+LIB_SCHEMES = {"plain": ("plain", "fixed", 0), "corrected": ("corrected", "fixed", 0),
+               "ecco": ("plain", "ecco", 0), "plain_linear": ("plain", "fixed", 1),
+               "interface": ("corrected_interface", "fixed", 0),
+               "interface_linear": ("corrected_interface", "fixed", 1)}
+SCHEMES["corrected_F_body"] = ("corrected", 0, "F_body", "m_added")
+AGREE_WITH = {"plain": "plain_F_body", "corrected": "corrected_F_body",
+              "plain_linear": "plain_F_body_linear", "interface": "interface_held",
+              "interface_linear": "interface_linear"}
 LIB_RATIOS = (0.1, 0.5, 1.0, 2.0, 10.0, 100.0)
 ECCO_DIVS = (100,)                           # ECCO's first step; it adapts from there
 AGREE_DIVS = (100, 30)
@@ -100,11 +113,11 @@ def python_backend(cone_params: dict, body_params: dict, step: float, t_end: flo
     """model.analysis.coupling's Jacobi master: the fixed-step algorithm only."""
     if algorithm != "fixed_step":
         raise NotImplementedError(f"the python backend has no {algorithm!r} algorithm")
-    name, extrapolate, force = SCHEMES[scheme]
+    name, extrapolate, force, added_mass = SCHEMES[scheme]
     return cp.coupled_drop(cone_params["cone"], body_params["mass"], step, t_end, name,
                            extrapolate=extrapolate, g=body_params["g"], z0=cone_params["z0"],
                            cone_model=cone_params["model"], n_modes=cone_params["n_modes"],
-                           force=force)
+                           force=force, added_mass=added_mass)
 
 
 def libcosim_backend():
@@ -121,12 +134,13 @@ def libcosim_backend():
 def _lib_jobs(cosim, fmus, cone, ratio, div, schemes, n_modes):
     """run_libcosim_many's jobs of one cell: name -> job (the elastic cone, n_modes)."""
     M = cp.mass_for_ratio(cone, ratio)
-    c, b = cosim.drop_parameters(cone, mass=M, height=Z0, g=G, n_modes=n_modes)
     out = {}
     for name in schemes:
-        scheme, algorithm = LIB_SCHEMES[name]
+        scheme, algorithm, extrapolate = LIB_SCHEMES[name]
         if algorithm == "ecco" and div not in ECCO_DIVS:
             continue
+        c, b = cosim.drop_parameters(cone, mass=M, height=Z0, g=G, n_modes=n_modes,
+                                     extrapolate=extrapolate)
         out[name] = {"cone_params": c, "body_params": b, "step": cone.T_sc / div,
                      "t_end": T_END * cone.T_sc, "scheme": scheme, "algorithm": algorithm,
                      "fmus": fmus}
@@ -296,6 +310,8 @@ def markdown(cone_model, cells, ratios, divs) -> str:
     the larger of e_V and e_F, bold when within TOL."""
     lines = []
     for s in SCHEMES_OF[cone_model]:
+        if not any(k[0] == s for k in cells):
+            continue                     # a scheme not run
         lines.append(f"\n{cone_model} cone, {s}: max(e_V, e_F), D diverged, bold within "
                      f"{TOL:g}\n")
         lines.append("| h \\ M/m_a(R) | " + " | ".join(f"{r:g}" for r in ratios) + " |")
@@ -365,7 +381,7 @@ def python_summary(cells, ratios, schemes) -> dict:
     s = {}
     for name in schemes:
         s[f"min_mass_ratio_stable_{name}"] = min_stable_ratio(cells, name, ratios, 100)
-    for name in ("corrected_held", "corrected_linear"):
+    for name in (n for n in CORRECTED if n in schemes):
         c = cells.get((name, 0.1, 100), {})
         s[f"{name}_error_at_ratio_0.1"] = {"e_V": finite(c.get("e_V")),
                                            "e_F": finite(c.get("e_F")),
@@ -379,9 +395,10 @@ def python_summary(cells, ratios, schemes) -> dict:
 def libcosim_summary(cells, ratios) -> dict:
     """The libcosim block: the smallest stable ratios at T_sc/100, the errors at 0.1 and
     100, ECCO's cells (its steps), and the agreement with the python master."""
+    names = [n for n in SCHEMES_OF["libcosim"] if any(k[0] == n for k in cells)]
     s = {f"min_mass_ratio_stable_{n}": min_stable_ratio(cells, n, ratios, 100)
-         for n in ("plain", "corrected", "ecco")}
-    for name in ("plain", "corrected", "ecco"):
+         for n in names}
+    for name in names:
         for r in (0.1, 100.0):
             c = cells.get((name, r, 100), {})
             s[f"{name}_error_at_ratio_{r:g}"] = {
@@ -414,6 +431,9 @@ def main(argv=None) -> int:
                     help="write every cell (class, errors, reason, CPU) to this JSON file")
     ap.add_argument("--from-cells", type=Path, default=None, nargs="+",
                     help="no runs: the summary, tables and figure of --cells files")
+    ap.add_argument("--schemes", nargs="+", default=None,
+                    help="run these schemes only (names of SCHEMES_OF; merge the --cells "
+                         "files of several runs with --from-cells)")
     ap.add_argument("--lib-ratios", type=float, nargs="+", default=None,
                     help=f"the libcosim cells' mass ratios (default {LIB_RATIOS}; split the "
                          "grid over processes, then --from-cells the files)")
@@ -444,6 +464,9 @@ def main(argv=None) -> int:
     if loaded:
         models = tuple(cm for cm in ("rigid", "elastic", "libcosim") if cm in loaded)
     results = {}
+
+    def chosen(cm):
+        return tuple(n for n in SCHEMES_OF[cm] if args.schemes is None or n in args.schemes)
     for cm in models:
         if loaded:
             cells, ratios, divs = loaded[cm]
@@ -452,28 +475,29 @@ def main(argv=None) -> int:
             divs = QUICK_LIB_DIVS if args.quick else DIVS
             with tempfile.TemporaryDirectory(prefix="coupling_fmus_") as tmp:
                 fmus = cosim.build_fmus(Path(tmp), n_max=20)
-                cells = libcosim_study(cosim, fmus, ratios, divs,
+                cells = libcosim_study(cosim, fmus, ratios, divs, schemes=chosen(cm),
                                        agree_divs=() if args.quick else AGREE_DIVS)
         else:
             ratios = QUICK_RATIOS[cm] if args.quick else RATIOS[cm]
             divs = QUICK_DIVS[cm] if args.quick else DIVS
-            cells = study(cm, python_backend, ratios, divs, SCHEMES_OF[cm])
+            cells = study(cm, python_backend, ratios, divs, chosen(cm))
         results[cm] = (cells, ratios, divs)
         print(markdown(cm, cells, ratios, divs))
+        ran = tuple(n for n in SCHEMES_OF[cm] if any(k[0] == n for k in cells))
         summary[cm] = (libcosim_summary(cells, ratios) if cm == "libcosim" else
-                       python_summary(cells, ratios, SCHEMES_OF[cm]))
+                       python_summary(cells, ratios, ran))
     pythons = [cm for cm in models if cm != "libcosim"]
     if pythons:
         # the headline keys the issue asks for: ConeFMU's (elastic) cone if it ran, the
         # better of the two corrected variants
         head = summary.get("elastic") or summary[pythons[0]]
         summary["headline_cone"] = "elastic" if "elastic" in summary else pythons[0]
-        summary["min_mass_ratio_stable_plain"] = head["min_mass_ratio_stable_plain"]
-        cands = [r for r in (head["min_mass_ratio_stable_corrected_held"],
-                             head["min_mass_ratio_stable_corrected_linear"]) if r is not None]
+        summary["min_mass_ratio_stable_plain"] = head.get("min_mass_ratio_stable_plain")
+        cands = [head.get(f"min_mass_ratio_stable_{n}") for n in CORRECTED]
+        cands = [r for r in cands if r is not None]
         summary["min_mass_ratio_stable_corrected"] = min(cands) if cands else None
         errs = [dict(head[f"{n}_error_at_ratio_0.1"], scheme=n)
-                for n in ("corrected_held", "corrected_linear")]
+                for n in CORRECTED if f"{n}_error_at_ratio_0.1" in head]
         finite_errs = [e for e in errs if e["e_V"] is not None]
         summary["corrected_error_at_ratio_0.1"] = (
             min(finite_errs, key=lambda e: max(e["e_V"], e["e_F"])) if finite_errs
@@ -485,12 +509,15 @@ def main(argv=None) -> int:
                 r["corrected_linear_error_at_ratio_0.1"]
     if "libcosim" in summary:
         lib = summary["libcosim"]
-        for n in ("plain", "corrected"):
-            summary[f"libcosim_min_mass_ratio_stable_{n}"] = lib[f"min_mass_ratio_stable_{n}"]
-        summary["ecco"] = {f"ratio_{r:g}": lib[f"ecco_error_at_ratio_{r:g}"]
-                           for r in (0.1, 100.0)}
-        summary["ecco_error_at_ratio_0.1"] = lib["ecco_error_at_ratio_0.1"]
-        summary["ecco_error_at_ratio_100"] = lib["ecco_error_at_ratio_100"]
+        for n in SCHEMES_OF["libcosim"]:
+            if f"min_mass_ratio_stable_{n}" in lib and n != "ecco":
+                summary[f"libcosim_min_mass_ratio_stable_{n}"] = \
+                    lib[f"min_mass_ratio_stable_{n}"]
+        if "ecco_error_at_ratio_0.1" in lib:
+            summary["ecco"] = {f"ratio_{r:g}": lib[f"ecco_error_at_ratio_{r:g}"]
+                               for r in (0.1, 100.0)}
+            summary["ecco_error_at_ratio_0.1"] = lib["ecco_error_at_ratio_0.1"]
+            summary["ecco_error_at_ratio_100"] = lib["ecco_error_at_ratio_100"]
     if args.cells is not None:
         rows = [{"cone": cm, "scheme": k[0], "ratio": k[1], "div": k[2],
                  **{f: (finite(v[f]) if isinstance(v.get(f), float) else v.get(f))

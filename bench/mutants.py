@@ -82,7 +82,7 @@ OUTPUTS = ("a", "F", "w_max", "strain", "V")
 
 # ------------------------------------------------------------------ test sets
 # A mutant runs the tests that can see it, chosen for cost: the whole physics suite for each
-# of 76 mutants would take hours on two shared cores (about 150 s of CPU a mutant).
+# of 78 mutants would take hours on two shared cores (about 150 s of CPU a mutant).
 def _ids(path, *names):
     return tuple(f"{path}::{n}" for n in names)
 
@@ -130,6 +130,12 @@ MOTION = ("tests/test_motion.py",) + _ids("tests/test_cli_simulate.py",
                                           "test_free_drop_columns_obey_newton",
                                           "test_speed_csv_is_followed")
 MOTION_KERNEL = MOTION + ("tests/test_kernel_motion.py",)
+INTERFACE = ("tests/test_coupling.py::test_interface_mass_is_the_response_of_F_body_to_the_body_"
+             "acceleration", "tests/test_coupling.py::test_elastic_exchange_of_F_body_"
+             "extrapolated_and_the_interface_mass",
+             "tests/test_fmu_motion.py::test_interface_outputs_equal_the_library_stepped_alike",
+             "tests/test_drop_cosim.py::test_ratio_100_at_T_sc_over_100_within_1e_3_with_the_"
+             "force_extrapolated")
 QUICK_TESTS = ("tests/test_reference.py::test_library_reproduces_the_reference[case1]",
                "tests/test_reference.py::test_library_reproduces_the_reference[case2_V6]")
 QUICK_CASES = ("case1",)
@@ -174,6 +180,12 @@ INDEPENDENT = {
         "test_limits_reproduce_the_constant_speed_entry",
         "test_a_stiff_shell_deflects_like_the_quasistatic_cone",
     },
+    "tests/test_coupling.py": {
+        # a finite difference of F_body (M40) through the force and the kinematics
+        "test_interface_mass_is_the_response_of_F_body_to_the_body_acceleration"},
+    "tests/test_drop_cosim.py": {
+        # the monolithic model.FreeDrop against ConeFMU + DropBody in libcosim
+        "test_ratio_100_at_T_sc_over_100_within_1e_3_with_the_force_extrapolated"},
     "tests/test_modal_core.py": None,    # paper figures, mpmath, finite elements, quadrature
     "tests/test_robustness.py": {
         "test_penetration_stage_to_1000_T_sc_is_bounded_and_keeps_its_energy"},  # conservation
@@ -233,6 +245,9 @@ V_PY = "k.v = (Pi + (2 * math.pi / g) * (k.e * x1).sum(axis=1)) / k.m_eff"
 VDOT_PY = "k.vdot = (m.mu * m.G - 2 * math.pi * a * B"
 SLOPE_M_PY = "-_matvec(self.K_alpha, k.b) - self.motion.gs * self.P,"
 QS_LOAD = "alpha * (vdot - gs) * P"
+M_INT_PY = ('self.m_interface = (loads.added_mass(d["a"]) - (2 * math.pi / gamma) * d["eu"])'
+            ' * wet')
+EU_C = "for (int r = 0; r < N; r++) eu += e[r] * u[r];"
 # the output path in C (radau_kernel.c impact_states): (3.35), (3.40), (M16), (3.20)
 RB_FORCING_C = "double c = gamma * adot * num * (2.0 * (a * a) / PI);"
 RB_C = "r_b[r] = -acc + c * Q[r] - (mot ? mo.gP[r] : 0.0);"
@@ -403,6 +418,11 @@ MUTANTS: list[Mutant] = [
     _m("sign of gs in the pressure's frame load", "model/results.py",
        'frame = ((d["vdot"] - gs) * (d["stage"] > 0))',
        'frame = ((d["vdot"] + gs) * (d["stage"] > 0))', "(M7)", MOTION),
+    # --- (M41) the interface mass, ConeFMU's m_interface
+    _m("(M41) shell part of the interface mass x 1.05", "model/solver.py", M_INT_PY,
+       M_INT_PY.replace("- (2 * math.pi", "- 1.05 * (2 * math.pi"), "(M41)", INTERFACE),
+    _m("(M41) e.M^-1 e x 1.05 in the C output", C, EU_C, EU_C.replace("+= e[r]", "+= 1.05 * e[r]"),
+       "(M41)", INTERFACE + KERNEL_MIRROR),
     _m("gs P x 1.05 in the C stage right-hand sides", C,
        "Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;",
        "Fi[N + r] = -(acc + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL,

@@ -50,7 +50,7 @@ class Snapshot:
     """The state at one instant in SI units; `dimless` keeps the paper's variables."""
 
     __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z",
-                 "acc", "m_added", "dimless")
+                 "acc", "m_added", "m_interface", "dimless")
 
 
 class States(Sequence):
@@ -58,10 +58,17 @@ class States(Sequence):
     penetration), a, adot, F, B_sing, V (body speed, down), z (vertex depth below the
     undisturbed surface), acc (dV/dt), m_added (K,) and b, bdot, bddot (K, N) in SI units,
     `dimless` the same in the paper's scales (with K b / alpha); indexing gives one
-    Snapshot."""
+    Snapshot.
+
+    m_added is the water's added mass 4 rho a^3 / 3 (M10); m_interface the mass the body
+    feels at an instant, d(F + dP_e/dt)/dV' at a fixed state (M41): the water's less the part
+    of the shell that its modes keep from following the body, m_a - (2 pi / gamma) e.M^-1 e
+    (e = P - gamma f) in units of rho R^3, negative where the wet modes carry more than
+    the water's added mass (the paper's cases 1 and 2 throughout); m_added for the rigid
+    and quasi-static models."""
 
     FIELDS = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z", "acc",
-              "m_added")
+              "m_added", "m_interface")
 
     def __init__(self, cone: Cone, gamma: float, dimless: dict):
         d = self.dimless = dimless
@@ -72,7 +79,9 @@ class States(Sequence):
         self.b, self.bdot, self.bddot = d["b"] * cone.w_scale, d["bdot"] * V, d["bddot"] * V / T_sc
         self.B_sing = d["B"]
         self.V, self.z, self.acc = d["v"] * V, d["z"] * cone.w_scale, d["vdot"] * V / T_sc
-        self.m_added = loads.added_mass(d["a"]) * (d["stage"] > 0) * cone.rho * R**3
+        wet = (d["stage"] > 0) * cone.rho * R**3
+        self.m_added = loads.added_mass(d["a"]) * wet
+        self.m_interface = (loads.added_mass(d["a"]) - (2 * math.pi / gamma) * d["eu"]) * wet
         self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"],
                              None if d.get("moving") is None else d["vdot"]) * cone.F_scale
 
@@ -89,6 +98,7 @@ class States(Sequence):
         s.b, s.bdot, s.bddot = self.b[i], self.bdot[i], self.bddot[i]
         s.V, s.z, s.acc, s.m_added = float(self.V[i]), float(self.z[i]), float(self.acc[i]), \
             float(self.m_added[i])
+        s.m_interface = float(self.m_interface[i])
         d = self.dimless
         s.dimless = {"t": float(d["t"][i]), "a": float(d["a"][i]), "adot": float(d["adot"][i]),
                      "b": d["b"][i], "bdot": d["bdot"][i], "bddot": d["bddot"][i],
@@ -166,6 +176,7 @@ class Solver:
         self.step = None                     # the last accepted step (dense output)
         self.t_step_start = self.t_step_end = 0.0    # dimensionless times of the last step
         self.penetration = None
+        self._eu1 = None                     # e.M^-1 e at a = 1 (M41), made when first asked
         self._start()
         self.status = "running"
         self.message = ""
@@ -453,7 +464,8 @@ class Solver:
                 "b": Y[:, :N], "bdot": k.bdot, "bddot": k.bddot, "f": k.f,
                 "B": loads.singular_coefficient(a, k.adot, k.num),                  # (3.40)
                 "K_alpha_b": k.K_alpha_b, "v": np.broadcast_to(k.v, (K,)),
-                "vdot": np.broadcast_to(k.vdot, (K,)), "z": k.z}
+                "vdot": np.broadcast_to(k.vdot, (K,)), "z": k.z,
+                "eu": (k.e * k.u).sum(axis=1)}                                      # (M41)
 
     def _compiled_states(self, tau: np.ndarray, groups: list, start: int) -> dict | None:
         """`_impact_states` in one call of the kernel (OutputKernel: the same root of (3.20)
@@ -476,7 +488,15 @@ class Solver:
         return {"stage": np.ones(K, dtype=int), "t": tau, "a": d["a"], "adot": d["adot"],
                 "b": d["b"], "bdot": d["bdot"], "bddot": d["bddot"], "f": d["f"],
                 "B": d["B"], "K_alpha_b": d["K_alpha_b"], "v": d["v"], "vdot": d["vdot"],
-                "z": d["z"]}
+                "z": d["z"], "eu": d["eu"]}
+
+    def _eu_wet(self) -> float:
+        """e.M^-1 e at a = 1 (M41), the same at every time of the penetration stage."""
+        if self._eu1 is None:
+            h, g = self.tables.hydro, self.gamma
+            e = self.system.P - g * h.f1
+            self._eu1 = float(e @ np.linalg.solve(np.eye(self.n_modes) + g * h.S1, e))
+        return self._eu1
 
     def _penetration_states(self, tau: np.ndarray) -> dict:
         K = len(tau)
@@ -486,7 +506,7 @@ class Solver:
                 "b": b, "bdot": bdot, "bddot": bddot,
                 "f": np.broadcast_to(self.tables.hydro.f1, (K, self.n_modes)),
                 "B": np.zeros(K), "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0],
-                "v": v, "vdot": vdot, "z": z}
+                "v": v, "vdot": vdot, "z": z, "eu": np.full(K, self._eu_wet())}
 
     def _air_states(self, tau: np.ndarray) -> dict:
         """Before first contact: the body alone (a = 0, no load, the shell at rest)."""
@@ -501,7 +521,8 @@ class Solver:
             z = Z - m.z0
         return {"stage": np.zeros(K, dtype=int), "t": tau, "a": np.zeros(K),
                 "adot": np.zeros(K), "b": zero, "bdot": zero, "bddot": zero, "f": zero,
-                "B": np.zeros(K), "K_alpha_b": zero, "v": v, "vdot": vdot, "z": z}
+                "B": np.zeros(K), "K_alpha_b": zero, "v": v, "vdot": vdot, "z": z,
+                "eu": np.zeros(K)}
 
     def _closed_form_states(self, tau: np.ndarray) -> dict:
         """The rigid cone's motion and wetted radius (dynamics/rigid.py), B (3.43) and, for
@@ -527,7 +548,8 @@ class Solver:
         parts.append({"stage": np.where(impact, 1, 2), "t": tau, "a": a, "adot": r["adot"],
                       "b": b, "bdot": zero, "bddot": zero, "f": f, "B": r["B"],
                       "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0],
-                      "v": r["v"], "vdot": r["vdot"], "z": r["z"]})
+                      "v": r["v"], "vdot": r["vdot"], "z": r["z"],
+                      "eu": np.zeros(K)})   # no shell inertia: m_interface = m_added
         if len(parts) == 1:
             return parts[0]
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}

@@ -45,8 +45,8 @@ def test_bad_inputs_name_the_parameter():
     b = RigidBody(mass=1.0)
     with pytest.raises(ValueError, match="F"):
         b.step(0.0, 1e-3, F=math.nan)
-    with pytest.raises(ValueError, match="m_added"):
-        b.step(0.0, 1e-3, F=0.0, m_added=-1.0)
+    with pytest.raises(ValueError, match="m_added must be > -mass"):
+        b.step(0.0, 1e-3, F=0.0, m_added=-1.0)          # M + m_added = 0
     with pytest.raises(ValueError, match="starts at"):
         b.step(1.0, 1e-3, F=0.0)
 
@@ -62,3 +62,17 @@ def test_state_round_trip():
     assert (b.V, b.z) == after
     with pytest.raises(ValueError, match="body state"):
         b.set_state({"t": 0.0})
+
+
+def test_a_negative_interface_mass_integrates_the_same_equation():
+    """m_added < 0 (an interface mass, docs/physics.md M41) while M + m_added > 0: held
+    inputs give the uniform acceleration (M g - F_rest) / (M + m_added), closed form."""
+    M, m, Fr, g, dt = 2.0, -1.5, 3.0, 9.81, 1e-3
+    b = RigidBody(mass=M, g=g, V0=1.0, z0=0.0)
+    acc = (M * g - Fr) / (M + m)
+    for k in range(3):
+        b.step(k * dt, dt, F=0.0, m_added=m, F_rest=Fr)
+    t = 3 * dt
+    assert b.V == pytest.approx(1.0 + acc * t, rel=1e-13)
+    assert b.z == pytest.approx(t + 0.5 * acc * t * t, rel=1e-13)
+    assert b.acc == pytest.approx(acc, rel=1e-13)

@@ -257,3 +257,66 @@ def test_from_histories_accepts_a_run_ending_on_the_step_nearest_t_end():
     short = cp.from_histories(CASE1, 100.0, t[:-1], V[:-1], V[:-1] * 0, V[:-1] * 0,
                               t_end=3 * T)
     assert short.diverged and "before t_end" in short.reason
+
+
+@pytest.mark.parametrize("t_over_T", [0.05, 0.4, 1.2])
+def test_interface_mass_is_the_response_of_F_body_to_the_body_acceleration(t_over_T):
+    """m_interface (M41) against a finite difference through the force: the impact-stage (or
+    penetration-stage) kinematics at one fixed state (a, y) with two prescribed speeds equal
+    at that time but of accelerations differing by s give F_body = F - (2 pi/gamma) P.b''
+    (M40) differing by m_interface s, where m_interface = m_a - (2 pi/gamma) e.M^-1 e; well
+    away from m_a = 4 rho a^3 / 3 (the shell's modes keep part of its mass from the body)."""
+    from model.dynamics import loads
+    from model.dynamics.impact import ImpactSystem
+    V0 = CASE1.V
+    t1, s = t_over_T * T, 50.0 * V0 / T                  # acceleration difference [m/s2]
+    base = model.PrescribedSpeed(lambda t: V0 + 0.0 * t)
+    solver = model.Solver(CASE1, 12, motion=base)
+    snap = solver.advance_to(t1)
+    rho_R3, a = CASE1.rho * CASE1.R**3, snap.dimless["a"]
+    if snap.stage == 2:
+        assert snap.m_interface == pytest.approx(
+            snap.m_added - rho_R3 * (2 * math.pi / solver.gamma) * solver._eu_wet(), rel=1e-14)
+        return                        # the penetration stage: the constant at a = 1
+    Y = solver.step.y_many([a])
+    # equal speed at t1 and at contact, acceleration +s at t1, none at contact (same gs)
+    kicked = model.PrescribedSpeed(lambda t: V0 + s * (t - t1) * t**2 / t1**2)
+    F_body = []
+    for motion in (base, kicked):
+        system = ImpactSystem(solver.tables, solver.alpha, solver.gamma, solver.delta,
+                              motion.bind(CASE1, 0.0))
+        k = system.kinematics(np.array([a]), Y, accel=True)
+        B = loads.singular_coefficient(np.array([a]), k.adot, k.num)
+        F = loads.force(np.array([a]), B, k.bddot, k.f, np.ravel(k.vdot))
+        F_body.append(float(F[0] - (2 * math.pi / solver.gamma) * (k.bddot[0] @ system.P)))
+        assert float(np.ravel(k.v)[0]) == pytest.approx(1.0, rel=1e-12)
+    dvdot = s * T / V0                                   # in the paper's units
+    m_fd = (F_body[1] - F_body[0]) / dvdot * rho_R3      # dF_body / dV' [kg]
+    assert m_fd == pytest.approx(snap.m_interface, rel=1e-9, abs=1e-12 * snap.m_added)
+    assert abs(snap.m_interface - snap.m_added) > 0.05 * snap.m_added
+
+
+def test_elastic_exchange_of_F_body_extrapolated_and_the_interface_mass():
+    """Issue 17's goal at M / m_a(R) = 100, T_sc/100 with the elastic cone: the body given
+    F_body (M40) extrapolated linearly agrees with model.FreeDrop within 1e-3 on V and F
+    (e_F leaves out the samples around t*: compare), plain and corrected with the interface
+    mass (M41) alike. At M / m_a(R) = 1 and 0.5 the correction with the water's added mass
+    4 rho a^3 / 3 over-corrects (F_body hardly answers the body's acceleration: (M41) is
+    small and negative) and diverges at 0.5, where the interface mass stays stable and at 1
+    is several times more accurate."""
+    def err(ratio, scheme, mass):
+        M = cp.mass_for_ratio(CASE1, ratio)
+        run = cp.coupled_drop(CASE1, M, T / 100, 3 * T, scheme, 1, z0=Z0, force="F_body",
+                              added_mass=mass)
+        if run.diverged:
+            return None
+        e = cp.compare(run, cp.reference_drop(CASE1, M, run.t, z0=Z0))
+        return max(e["e_V"], e["e_F"])
+    for scheme, mass in (("plain", "m_added"), ("corrected", "m_interface")):
+        e = err(100.0, scheme, mass)
+        assert e is not None and e < 1e-3, (scheme, e)
+    water, interface = err(1.0, "corrected", "m_added"), err(1.0, "corrected", "m_interface")
+    assert water is not None and interface is not None and interface < 0.4 * water, \
+        (water, interface)
+    assert err(0.5, "corrected", "m_added") is None
+    assert err(0.5, "corrected", "m_interface") is not None

@@ -144,6 +144,41 @@ def test_input_driven_by_a_free_drop_converges_with_the_step(fmu):
     assert errs[-1]["z"] < 2e-6 and errs[-1]["F far"] < 1e-3
 
 
+def test_interface_outputs_equal_the_library_stepped_alike(fmu):
+    """m_interface and F_rest_interface (M41) of the FMU with motion = input against the
+    library's Solver with an InputSpeed driven with the same V_in (model.analysis.coupling
+    ElasticCone, the do_step of ConeFMU): to 1e-10 of their largest values, through the
+    impact stage and after t*; m_interface is negative here (case 2: the wet modes carry more
+    than the water's 4 rho a^3 / 3 and the shell's own modal mass), far from m_added."""
+    from model.analysis.coupling import ElasticCone
+    dt, z0 = 1e-4, 2e-3
+    t = np.arange(141) * dt
+    V = CASE2.V * (1 - 3.0 * t)
+    host = Host(fmu, {"N": 12, "motion": "input", "V_in": V[0], "z0": z0})
+    names = ("m_interface", "F_rest_interface", "Pdot_e")
+    vr = [host.slave.vr[n] for n in names]
+    got = []
+    for k in range(len(t) - 1):
+        set_values(host.slave, {"V_in": V[k]})
+        host.slave.fmu.doStep(currentCommunicationPoint=t[k], communicationStepSize=dt)
+        got.append(host.slave.fmu.getReal(vr))
+    host.free()
+    got = np.array(got)
+    lib = ElasticCone(CASE2, 12, z0)
+    want = []
+    for k in range(len(t) - 1):
+        o = lib.step(t[k], t[k + 1], V[k])
+        want.append((o["m_interface"], o["F"] - o["m_interface"] * o["acc"],
+                     o["F_body"] - o["F"]))
+    want = np.array(want)
+    for j, name in enumerate(names):
+        scale = np.abs(want[:, j]).max()
+        assert scale > 0 and np.abs(got[:, j] - want[:, j]).max() <= 1e-10 * scale, name
+    m_int = got[:, 0]                # case 2: -231 kg at contact, -226 kg once wetted
+    assert m_int.max() <= 0 and m_int.min() < -0.5 * CASE2.rho_s * CASE2.h * math.pi
+    assert lib.solver.t_star is not None                   # both stages were stepped
+
+
 def test_a_saved_state_carries_the_input_speed(fmu):
     """get/serialize the FMU state mid-run with motion = input, go on, restore, go on again:
     the same outputs bit for bit (the input's intervals are part of the state)."""

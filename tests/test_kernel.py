@@ -327,7 +327,7 @@ def test_output_states_in_c_equal_a_root_and_kinematics_in_numpy(motion):
     ref = {"a": a, "adot": k.adot, "num": k.num, "z": k.z, "b": k.b, "bdot": k.bdot,
            "bddot": k.bddot, "f": k.f, "K_alpha_b": k.K_alpha_b,
            "v": np.broadcast_to(k.v, a.shape), "vdot": np.broadcast_to(k.vdot, a.shape),
-           "B": loads.singular_coefficient(a, k.adot, k.num)}
+           "B": loads.singular_coefficient(a, k.adot, k.num), "eu": (k.e * k.u).sum(axis=1)}
     for name, x in ref.items():
         scale = max(np.abs(x).max(), 1e-300)
         assert np.abs(out[name] - x).max() <= 1e-12 * scale, name

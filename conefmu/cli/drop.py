@@ -21,7 +21,7 @@ GAUGES = (0.25, 0.5, 0.75, 0.95)          # ConeFMU's default gauges, x/R
 def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
              height: float = 1e-3, step: float = 1e-5, t_end: float = 4e-3,
              scheme: str = "plain", algorithm: str = "fixed", n_modes: int = 12,
-             build: bool = True) -> dict:
+             build: bool = True, extrapolate: int = 0) -> dict:
     """Run the drop, write out/drop.csv and the plots; returns {quantity: largest difference
     from the monolithic run, relative to the largest monolithic value} and the run."""
     import model
@@ -40,7 +40,7 @@ def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
     else:
         fmus = (dist / "ConeFMU.fmu", dist / "DropBody.fmu")
     cone_p, body_p = cosim.drop_parameters(cone, mass=mass, height=height, n_modes=n_modes,
-                                           scheme=scheme)
+                                           scheme=scheme, extrapolate=extrapolate)
     run = cosim.run_libcosim(cone_p, body_p, step, t_end, scheme=scheme,
                              algorithm=algorithm, fmus=fmus, isolated=True)
     if len(run.t) == 0:
@@ -107,8 +107,12 @@ def add_arguments(parser) -> None:
     parser.add_argument("--step", type=_positive, default=1e-5,
                         help="communication step [s] (1e-5 = T_sc / 162)")
     parser.add_argument("--t-end", type=_positive, default=4e-3, help="end time [s] (4e-3)")
-    parser.add_argument("--scheme", choices=("plain", "corrected"), default="plain",
-                        help="exchange: plain (F, V) or corrected (also m_added, F_rest)")
+    parser.add_argument("--scheme", choices=("plain", "corrected", "corrected_interface"),
+                        default="plain",
+                        help="exchange: plain (F, V), corrected (also m_added, F_rest) or "
+                             "corrected_interface (m_interface, F_rest_interface: M41)")
+    parser.add_argument("--extrapolate", type=int, choices=(0, 1), default=0,
+                        help="DropBody's inputs over a step: 0 held, 1 continued linearly")
     parser.add_argument("--algorithm", choices=("fixed", "ecco"), default="fixed",
                         help="libcosim's algorithm: fixed step or ECCO (adaptive)")
     parser.add_argument("--n-modes", type=positive_int, default=12,
@@ -121,5 +125,5 @@ def run(args) -> int:
     result = run_drop(args.out, args.dist, mass=args.mass, V0=args.V0, height=args.height,
                       step=args.step, t_end=args.t_end, scheme=args.scheme,
                       algorithm=args.algorithm, n_modes=args.n_modes,
-                      build=not args.no_build)
+                      build=not args.no_build, extrapolate=args.extrapolate)
     return 0 if result["run"].ok else 1

@@ -164,7 +164,7 @@ def _api_args(cone_params, body_params, step, t_end, scheme="plain", algorithm="
                          f"{algorithm!r}")
     cone_fmu, body_fmu = _fmus(fmus)
     return {"cone_fmu": str(cone_fmu), "body_fmu": str(body_fmu), "cone": dict(cone_params),
-            "body": dict(body_params, corrected=scheme == "corrected"), "step": step,
+            "body": dict(body_params, corrected=scheme != "plain"), "step": step,
             "t_end": t_end, "scheme": scheme, "algorithm": algorithm, "ecco": ecco}
 
 
@@ -402,7 +402,7 @@ def run_fmpy_ssp(cone_params: dict, body_params: dict, step: float, t_end: float
     _check(step, t_end)
     system.check_scheme(scheme)
     cone_fmu, body_fmu = _fmus(fmus)
-    body_params = dict(body_params, corrected=scheme == "corrected")
+    body_params = dict(body_params, corrected=scheme != "plain")
     with tempfile.TemporaryDirectory(prefix="conefmu_ssp_") as tmp:
         ssp = system.write_ssp(Path(tmp) / "drop.ssp",
                                system.ssd(cone_params, body_params, step, t_end, scheme),

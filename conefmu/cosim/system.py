@@ -6,6 +6,8 @@ runners (run.py) and to write examples/drop_test/ (`write_examples`, checked by 
 The connections (Jacobi exchange, once per communication step):
     cone.F -> body.F,  body.V -> cone.V_in,  cone.Pdot_e -> body.Pdot_e   (both schemes)
     cone.m_added -> body.m_added,  cone.F_rest -> body.F_rest            ("corrected")
+    cone.m_interface -> body.m_added,  cone.F_rest_interface -> body.F_rest
+                                                    ("corrected_interface", docs/physics.md M41)
 cone.F / cone.V_in and body.V / body.F are each FMU's linear mechanical port (force out,
 velocity in, or the reverse): the power bond of libcosim's ECCO algorithm.
 """
@@ -24,7 +26,7 @@ __all__ = ["SCHEMES", "CONE_FMU", "BODY_FMU", "drop_parameters", "connections",
            "osp_model_description", "osp_system_structure", "ssd", "write_ssp",
            "write_examples", "EXAMPLE_FILES"]
 
-SCHEMES = ("plain", "corrected")
+SCHEMES = ("plain", "corrected", "corrected_interface")
 ALGORITHMS = ("fixed", "ecco")
 CONE_FMU, BODY_FMU = "ConeFMU.fmu", "DropBody.fmu"
 CONE, BODY = "cone", "body"
@@ -32,7 +34,9 @@ CONE, BODY = "cone", "body"
 # (cone output, body input) per scheme; body.V -> cone.V_in in both
 _FORCES = {"plain": (("F", "F"), ("Pdot_e", "Pdot_e")),
            "corrected": (("F", "F"), ("Pdot_e", "Pdot_e"), ("m_added", "m_added"),
-                         ("F_rest", "F_rest"))}
+                         ("F_rest", "F_rest")),
+           "corrected_interface": (("F", "F"), ("Pdot_e", "Pdot_e"), ("m_interface", "m_added"),
+                                   ("F_rest_interface", "F_rest"))}
 
 
 def drop_parameters(cone: model.Cone | None = None, mass: float = 5.0, height: float = 1e-3,
@@ -53,7 +57,7 @@ def drop_parameters(cone: model.Cone | None = None, mass: float = 5.0, height: f
                    "motion": "input", "z0": float(height), "V_in": cone.V,
                    "start_at_V": 1}
     body_params = {"mass": float(mass), "g": float(g), "V0": cone.V, "z0": -float(height),
-                   "extrapolate": int(extrapolate), "corrected": scheme == "corrected"}
+                   "extrapolate": int(extrapolate), "corrected": scheme != "plain"}
     return cone_params, body_params
 
 

@@ -14,7 +14,10 @@ one can be exactly 0 as well (before contact, F_rest and m_added ARE 0), so no v
 * corrected = false (default, the plain explicit exchange): M V' = M g - (F + Pdot_e);
   m_added and F_rest are not read.
 * corrected = true (the added-mass-corrected exchange): (M + m_added) V' = M g -
-  (F_rest + Pdot_e), F_rest = F - m_added acc from the cone; F is not read.
+  (F_rest + Pdot_e), F_rest = F - m_added acc from the cone; F is not read. m_added is the
+  cone's m_added (the water's added mass) with its F_rest, or its m_interface with
+  F_rest_interface (docs/physics.md M41: the mass the body feels at an instant, negative
+  in the paper's cases; M + m_added must stay positive).
 
 Pdot_e [N] is the rate of change of the shell's elastic momentum (docs/physics.md (M14),
 (M15): d/dt (M V + P_e) = M g - F), an input that is 0 unconnected: with the cone's output
@@ -77,8 +80,10 @@ class DropBody(FmiSlave):
         inp("F", unit="N", min=-1e12, max=1e12,
             description="hydrodynamic force on the cone, upward positive (read if "
                         "corrected = false)")
-        inp("m_added", unit="kg", min=0.0, max=1e12,
-            description="added mass of the wetted disc (read if corrected = true)")
+        inp("m_added", unit="kg", min=-1e12, max=1e12,
+            description="added mass the body feels (read if corrected = true): the cone's "
+                        "m_added (the water's) or m_interface (M41, may be negative; "
+                        "mass + m_added must stay > 0)")
         inp("F_rest", unit="N", min=-1e12, max=1e12,
             description="the force less its added-mass part, F - m_added acc (read if "
                         "corrected = true)")

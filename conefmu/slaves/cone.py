@@ -170,6 +170,17 @@ class ConeFMUBase(FmiSlave):
                                             "relative to the body, downward positive "
                                             "(docs/physics.md M14): the body's equation is "
                                             "M V' = M g - F - Pdot_e", slot=b0 + 5)
+        # the interface mass (M41), declared last for the same reason
+        out("m_interface", unit="kg",
+            description="the mass the body feels at an instant, d(F + Pdot_e)/dV' at a fixed "
+                        "state: m_added less what the shell's wet modes keep from "
+                        "following the body (docs/physics.md M41); negative in the paper's "
+                        "cases. For DropBody's corrected exchange in place of m_added",
+            slot=b0 + 6)
+        out("F_rest_interface", unit="N",
+            description="F - m_interface acc: F_rest for the interface mass (connect with "
+                        "m_interface and Pdot_e to DropBody's F_rest, m_added and Pdot_e)",
+            slot=b0 + 7)
         self.output_values[b0] = c.V
         self._values = np.array(self.output_values)               # what _publish fills
         self._solver = None
@@ -257,7 +268,7 @@ class ConeFMUBase(FmiSlave):
         """Outputs before the first step of an input-driven motion: nothing has moved yet."""
         v = self._values
         v[:] = 0.0
-        v[self._body0:self._body0 + 6] = float(V), -float(self.z0), 0.0, 0.0, 0.0, 0.0
+        v[self._body0:self._body0 + 8] = float(V), -float(self.z0), 0, 0, 0, 0, 0, 0
         self.publish(v)
 
     def _publish(self, snap):
@@ -272,6 +283,7 @@ class ConeFMUBase(FmiSlave):
         # slope of its continuation over the step just made, the output acc)
         v[b0 + 4] = snap.F - snap.m_added * snap.acc
         v[b0 + 5] = snap.bddot @ self._momentum_op
+        v[b0 + 6], v[b0 + 7] = snap.m_interface, snap.F - snap.m_interface * snap.acc
         if not np.isfinite(v).all():
             raise model.SolverError(f"non-finite outputs at t = {snap.t:.6g} s")
         self.publish(v)

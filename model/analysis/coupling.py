@@ -51,13 +51,15 @@ from ..integrate import DEFAULT_RTOL
 from ..solver import Solver
 from .fidelity import simulate
 
-__all__ = ["SCHEMES", "FORCES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone", "Coupled",
+__all__ = ["SCHEMES", "FORCES", "ADDED_MASSES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone",
+           "Coupled",
            "coupled_drop", "from_histories", "speed_bound", "reference_drop", "compare",
            "added_mass_R", "mass_for_ratio",
            "spurious_growth", "classify"]
 
 SCHEMES = ("plain", "corrected")
 FORCES = ("F", "F_body")
+ADDED_MASSES = ("m_added", "m_interface")
 V_BOUND_FACTOR = 1.05
 BREAKDOWNS = (ArithmeticError, MotionError)     # WagnerBreakdown, SolverError are Arithmetic
 
@@ -82,14 +84,16 @@ class ElasticCone:
                              rtol=rtol)
         # M18: P_e = c_pe P.b' (b' in m/s), so dP_e/dt = c_pe P.b''
         self._c_pe = -cone.rho_s * cone.h * 2 * math.pi * cone.R**2
-        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0}
+        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0,
+                    "m_interface": 0.0}
 
     def step(self, t0: float, t1: float, V_in: float) -> dict:
         self.solver.motion.extend(t0, t1, V_in)          # as ConeFMU.step
         s = self.solver.advance_to(t1)
         F_body = s.F + self._c_pe * float(self.solver.system.P @ s.bddot)
         self.out = {"F": s.F, "m_added": s.m_added, "acc": s.acc,
-                    "F_rest": s.F - s.m_added * s.acc, "F_body": F_body}
+                    "F_rest": s.F - s.m_added * s.acc, "F_body": F_body,
+                    "m_interface": s.m_interface}
         return self.out
 
 
@@ -107,7 +111,8 @@ class RigidCone:
         self.cone = cone
         self.zeta = -check_real("z0", z0, ">= 0 m") / (cone.R * math.sin(cone.beta))
         self._last = None
-        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0}
+        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0,
+                    "m_interface": 0.0}
 
     def step(self, t0: float, t1: float, V_in: float) -> dict:
         c = self.cone
@@ -127,7 +132,7 @@ class RigidCone:
         m_kg, acc = m * c.rho * c.R**3, slope * V0 / T
         F_N = F * c.F_scale
         self.out = {"F": F_N, "m_added": m_kg, "acc": acc, "F_rest": F_N - m_kg * acc,
-                    "F_body": F_N}
+                    "F_body": F_N, "m_interface": m_kg}
         return self.out
 
 
@@ -161,7 +166,8 @@ def _check_choice(name, value, allowed):
 def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str = "plain",
                  extrapolate: int = 0, g: float = 9.81, z0: float = 0.0,
                  cone_model: str = "elastic", n_modes: int = 20, rtol: float = DEFAULT_RTOL,
-                 force: str = "F", mass_factor: float = 1.0) -> Coupled:
+                 force: str = "F", mass_factor: float = 1.0,
+                 added_mass: str = "m_added") -> Coupled:
     """The Jacobi co-simulation of `cone` (speed cone.V at t = 0, vertex z0 [m] above the
     water) and a body of `mass` [kg], communication step `step` [s] up to t_end [s].
 
@@ -170,7 +176,10 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     the body's (0 held, 1 linear); cone_model: "elastic" (ConeFMU's Solver, shell model,
     n_modes, rtol) or "rigid" (RigidCone); force: "F" (ConeFMU's output) or "F_body" (M40);
     mass_factor: the corrected body is given m = mass_factor m_added (1: the scheme; other
-    values test (M38), whose spurious root is sqrt(|m_a - m| / (M + m)))."""
+    values test (M38), whose spurious root is sqrt(|m_a - m| / (M + m))); added_mass: which
+    mass the corrected body takes, "m_added" (the water's, 4 rho a^3 / 3) or "m_interface"
+    (M41, the mass the body feels at an instant; with force "F_body", the pair whose
+    F_rest = F_body - m acc leaves no acceleration in the exchanged force)."""
     mass = check_finite_positive("mass", mass, "kg")
     mass_factor = check_finite_positive("mass_factor", mass_factor, "> 0")
     step = check_finite_positive("step", step, "s")
@@ -178,6 +187,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     _check_choice("scheme", scheme, SCHEMES)
     _check_choice("force", force, FORCES)
     _check_choice("cone_model", cone_model, ("elastic", "rigid"))
+    _check_choice("added_mass", added_mass, ADDED_MASSES)
     n = int(round(t_end / step))
     if n < 1 or abs(n * step - t_end) > 1e-9 * t_end:
         raise ValueError(f"t_end = {t_end!r} s must be a whole number of steps of {step!r} s")
@@ -190,7 +200,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     bound = speed_bound(cone, mass, cone_model)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
-                mass_factor=mass_factor)
+                mass_factor=mass_factor, added_mass=added_mass)
     k = 0
     try:
         for k in range(n):
@@ -200,7 +210,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
             if scheme == "plain":
                 body.step(t0, step, F=out[force])
             else:
-                m_hat = mass_factor * out["m_added"]
+                m_hat = mass_factor * out[added_mass]
                 body.step(t0, step, F=out[force], m_added=m_hat,
                           F_rest=out[force] - m_hat * out["acc"])
             V[k + 1], z[k + 1], F[k + 1] = body.V, body.z, side.out["F"]

@@ -47,9 +47,11 @@ class RigidBody:
     acc (dV/dt at the start of the step to come, from the inputs last given) and t."""
 
     # An extrapolated m_added is clipped at this floor (a linear extrapolation may cross 0;
-    # an added mass is not negative). docs/derive/m12_coupling_momentum.py lowers it (and
-    # the input check) to study an instantaneous effective mass, which is negative.
+    # the water's added mass is not negative). An interface mass (M41) is negative (the
+    # paper's cases throughout): where the inputs were, the floor is the lowest mass that
+    # keeps M + m positive, M_FLOOR_FRACTION of M.
     m_added_floor = 0.0
+    M_FLOOR_FRACTION = 1e-3
 
     def __init__(self, mass: float, g: float = 9.81, V0: float = 0.0, z0: float = 0.0,
                  extrapolate: int = 0):
@@ -72,9 +74,10 @@ class RigidBody:
 
     def _inputs(self, F, m_added, F_rest):
         F = _finite("F", F, "a force in N, upward positive")
-        m = _finite("m_added", m_added, ">= 0 kg")
-        if m < 0.0:
-            raise ValueError(f"m_added must be >= 0 kg, got {m_added!r}")
+        m = _finite("m_added", m_added, "> -mass kg")
+        if not self.mass + m > 0.0:
+            raise ValueError(f"m_added must be > -mass = {-self.mass!r} kg (the body's mass "
+                             f"plus the mass it feels stays positive), got {m_added!r}")
         Fr = F if F_rest is None else _finite("F_rest", F_rest, "a force in N")
         return Fr, m
 
@@ -98,13 +101,16 @@ class RigidBody:
             t1, Fr1, m1 = self._last
             dFr, dm = (Fr - Fr1) / (t - t1), (m - m1) / (t - t1)
         s = _GX * dt
-        m_s = np.maximum(m + dm * s, self.m_added_floor)
+        floor = self.m_added_floor
+        if m < 0.0 or (self._last is not None and self._last[2] < 0.0):
+            floor = (self.M_FLOOR_FRACTION - 1.0) * self.mass
+        m_s = np.maximum(m + dm * s, floor)
         acc_s = (self.mass * self.g - (Fr + dFr * s)) / (self.mass + m_s)
         dV = dt * float(_GW @ acc_s)
         dz = self.V * dt + dt * float(_GW @ ((dt - s) * acc_s))
         self._last = (t, Fr, m)
         self.t, self.V, self.z = t + dt, self.V + dV, self.z + dz
-        m_end = max(m + dm * dt, self.m_added_floor)
+        m_end = max(m + dm * dt, floor)
         self.acc = (self.mass * self.g - (Fr + dFr * dt)) / (self.mass + m_end)
 
     def get_state(self) -> dict:

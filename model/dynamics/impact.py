@@ -85,8 +85,7 @@ class ImpactSystem:
         self.t0 = 0.0 if motion is None else motion.t_contact     # first contact
         self.extra = 0 if self.motion is None else 1              # the time unknown
         self.size = 2 * self.N + self.extra
-        if self.motion is not None:
-            self.P = loads.psi_moments(tables.modes, np.array([1.0]))[0]    # int psi r dr
+        self.P = loads.psi_moments(tables.modes, np.array([1.0]))[0]        # int psi r dr
 
     @property
     def blocks(self):
@@ -146,6 +145,9 @@ class ImpactSystem:
         k.t = k.z + self.t0 if m is None else Y[:, 2 * N]
         k.bddot = k.K_alpha_b = None
         if accel:
+            if m is None:                     # e, u for the interface mass (M41)
+                k.e = self.P - g * f
+                k.u = _matvec(Minv, k.e)
             k.K_alpha_b = _matvec(self.K_alpha, k.b)
             r_b = -k.K_alpha_b + (g * k.adot * k.num * (2.0 * a**2 / math.pi))[:, None] * Q
             if m is not None:

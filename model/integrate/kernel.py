@@ -599,14 +599,16 @@ class OutputKernel:
     ImpactSystem.kinematics with the accelerations and B (3.40) there, in one call however
     many times; the mirror of Solver._impact_states' numpy path, compared with it by
     tests/test_kernel.py. Made by `for_system`; the steps must have polynomial dense output
-    (Step.coef) of one shape."""
+    (Step.coef) of one shape. Also e.M^-1 e ("eu", e = P - gamma f), for the interface mass
+    (M41)."""
 
-    COLUMNS = ("a", "adot", "num", "z", "v", "vdot", "B")
+    COLUMNS = ("a", "adot", "num", "z", "v", "vdot", "B", "eu")
 
     def __init__(self, system):
         hydro, K_alpha, self.gamma, motion = system.compiled_inputs()
         self.hydro = HydroArrays(hydro, K_alpha)
         self.motion = None if motion is None else MotionArrays(motion, self.gamma)
+        self.P = np.ascontiguousarray(system.P, dtype=float)       # int psi r dr (M20)
         # first contact, for t(a) at constant speed (with motion time is an unknown, and an
         # input's contact is known only when it comes)
         self.t0 = float(system.t0) if motion is None else 0.0
@@ -649,7 +651,7 @@ class OutputKernel:
             K, N, m, _addr(tau), _addr(step_of), row, row + size, row + 2 * size, _addr(ends),
             hy.P, hy.order, hy.G, *hy.tables, hy.Kalpha,
             self.gamma, self.t0, None if self.motion is None else self.motion.address(),
-            None if self.motion is None else self.motion.P_address, _addr(out))
+            _addr(self.P), _addr(out))
         if info == -2:
             raise MemoryError("impact_states: out of memory")
         if info:

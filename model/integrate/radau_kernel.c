@@ -902,11 +902,12 @@ static void dense_at(int n, int m, const double *coef, const double *y0, const d
    iterates while it stays inside the bracket, false position on the bracket otherwise,
    bisection if that falls outside too; it stops on its residual, step or bracket, as
    _wetted_radius does, operation for operation. t(a) = pi a / 4 + b.Q(a) + t0 at constant
-   speed (mot NULL), the time unknown y[2N] with motion (mot as read_motion reads it, Pm =
-   int psi r dr; a prescribed speed must be known at every tau: Pieces.ensure first).
+   speed (mot NULL), the time unknown y[2N] with motion (mot as read_motion reads it; a
+   prescribed speed must be known at every tau: Pieces.ensure first). Pm = int psi r dr.
 
-   out (K x (7 + n + 4N)), per time: a, a', num = v - Q.b', z (3.20), (M8), v, v', B (3.40),
-   y(a) (n), b' (N), b'' (3.35), (M16) (N), f(a) (N), K b / alpha (N).
+   out (K x (8 + n + 4N)), per time: a, a', num = v - Q.b', z (3.20), (M8), v, v', B (3.40),
+   e.M^-1 e (e = Pm - gamma f, the shell's part of the interface mass (M41)), y(a) (n),
+   b' (N), b'' (3.35), (M16) (N), f(a) (N), K b / alpha (N).
    Returns 0, 1 if I + gamma S is not positive definite, -2 out of memory. */
 int impact_states(int K, int N, int m, const double *tau, const int *step_of,
                   const double *const *coef, const double *const *y0,
@@ -919,7 +920,7 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
     Hydro hy = {N, P, order, G, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs, gw};
     Motion mo;
     if (mot) read_motion(mot, &mo);
-    int n = 2 * N + (mot ? 1 : 0), width = 7 + n + 4 * N;
+    int n = 2 * N + (mot ? 1 : 0), width = 8 + n + 4 * N;
     size_t nT = (size_t)order + 1 + (size_t)G * N + (size_t)G;
     double *buf = malloc(sizeof(double) * (nT + 2 * (size_t)N * N + 6 * (size_t)N));
     if (!buf) return -2;
@@ -932,7 +933,7 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
         const double *cf = coef[i], *ya = y0[i], *yb = y1[i], *en = ends + 4 * (size_t)i;
         double tk = tau[k], lo = en[0], hi = en[1];
         double g_lo = en[2] - tk, g_hi = en[3] - tk;
-        double *o = out + (size_t)k * width, *Y = o + 7, *bdot = Y + n, *bddot = bdot + N;
+        double *o = out + (size_t)k * width, *Y = o + 8, *bdot = Y + n, *bddot = bdot + N;
         double *f = bddot + N, *Kab = f + N;
         double a = g_hi <= 0 ? hi : lo;
         dense_at(n, m, cf, ya, yb, en[0], en[1], a, Y);
@@ -969,13 +970,14 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
         info = tables_point(&hy, gamma, a, Q, dQ, f, S, L, T);
         if (info) break;
         const double *b = Y;
-        double v = 1.0, vdot = 0.0, meff = 0.0;
+        double v = 1.0, vdot = 0.0, meff = 0.0, eu = 0.0;
+        motion_point(N, gamma, a, f, L, Pm, mot ? mo.mu : 0.0, e, u,
+                     mot && mo.kind == FREE_DROP ? &meff : NULL);
+        for (int r = 0; r < N; r++) eu += e[r] * u[r];
         if (!mot) {
             for (int r = 0; r < N; r++) bdot[r] = Y[N + r] - gamma * f[r];
             chol_solve(N, L, bdot);                                        /* (3.19) */
         } else {
-            motion_point(N, gamma, a, f, L, Pm, mo.mu, e, u,
-                         mo.kind == FREE_DROP ? &meff : NULL);
             velocities(N, &mo, L, e, u, meff, Y + N, Y[2 * N], x1, &v);    /* (M21) */
             for (int r = 0; r < N; r++) bdot[r] = x1[r];
             if (mo.kind != FREE_DROP) speed_at(&mo, Y[2 * N], &v, &vdot);
@@ -1004,6 +1006,7 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
             for (int r = 0; r < N; r++) bddot[r] += u[r] * vdot;
         }
         o[0] = a; o[1] = adot; o[2] = num; o[3] = z; o[4] = v; o[5] = vdot; o[6] = B;
+        o[7] = eu;
     }
     free(buf);
     return info;
