@@ -413,6 +413,15 @@ def test_drop_command(fmus, tmp_path):
                           "--dist", str(dist), "--out", str(out), "--mass", "0.1"],
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "--mass" in bad.stderr and "shell" in bad.stderr
+    # the interface-mass exchange with the body's inputs extrapolated: ratio 100 meets 1e-3
+    # (measured: V 3.4e-5, F 4.9e-5 over 2 ms at 10 us steps, N = 12)
+    iface = subprocess.run([sys.executable, "-m", "conefmu.cli", "drop", "--no-build",
+                            "--dist", str(dist), "--out", str(tmp_path / "iface"), "--mass",
+                            "280", "--t-end", "1e-3", "--scheme", "corrected_interface",
+                            "--extrapolate", "1"], capture_output=True, text=True, timeout=600)
+    assert iface.returncode == 0, iface.stderr[-3000:]
+    largest = float(iface.stdout.split("largest: ")[1].split()[0])
+    assert "corrected_interface exchange" in iface.stdout and largest < 1e-3, iface.stdout
 
 
 # ------------------------------------------------- the stability bench's libcosim cells
