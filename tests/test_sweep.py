@@ -388,3 +388,24 @@ def test_a_drop_mass_runs_the_free_drop_and_keeps_the_old_scene_ids():
     plain = design_row(dataclasses.replace(scene, drop_mass=None))
     assert plain["V_end"] == cone.V and plain["acc_min"] == 0.0
     assert plain["F_max"] > row["F_max"]              # the decelerated body is hit less hard
+
+
+def test_local_cluster_workers_run_with_light_housekeeping():
+    """local_cluster's workers get LOCAL_CLUSTER_CONFIG: no statistical profiler, the slower
+    event-loop tick and monitors, and no MALLOC_TRIM_THRESHOLD_ (checked in the workers)."""
+    pytest.importorskip("dask")
+    import os
+
+    import dask
+    from dask.distributed import Client
+
+    from model.analysis.cluster import local_cluster
+
+    def seen():
+        return (dask.config.get("distributed.worker.profile.enabled"),
+                dask.config.get("distributed.admin.tick.interval"),
+                os.environ.get("MALLOC_TRIM_THRESHOLD_"))
+    with local_cluster(2) as cluster, Client(cluster) as client:
+        got = client.run(seen)
+    assert len(got) == 2
+    assert all(v == (False, "500ms", None) for v in got.values()), got

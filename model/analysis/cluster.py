@@ -27,7 +27,11 @@ to the system), which also turns off glibc's adaptive mmap threshold: every arra
 above 128 kB is then mapped and unmapped again, and the same 100 scenes took 4.5 s of CPU
 instead of 3.3 s on the local pool with that one variable set (two runs each). `local_cluster`
 starts its workers without it (LOCAL_CLUSTER_CONFIG); a cluster of your own takes the same
-setting: distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_ = None.
+setting: distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_ = None. LOCAL_CLUSTER_CONFIG
+also slows the workers' housekeeping (the statistical profiler off, the event-loop tick and
+the system and memory monitors less often): on 2 cores it took Dask's CPU beyond the scenes'
+from 20-22 % of the bare simulate CPU to 11-13 % (bench/bench_sweep.py, 2026-12-22); a cluster
+of your own may set the same keys.
 
 This module imports distributed; nothing else in model/ does.
 """
@@ -47,7 +51,16 @@ __all__ = ["WarmUp", "DaskExecutor", "dask_executor", "local_cluster", "PLUGIN_N
            "LOCAL_CLUSTER_CONFIG"]
 
 PLUGIN_NAME = "conefmu-warm-up"
-LOCAL_CLUSTER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # housekeeping that wakes each worker's event loop (and takes the GIL from the scene):
+    # the statistical profiler (every 10 ms), the loop-blocking monitor (20 ms), the system
+    # and memory monitors (0.5 s, 0.1 s)
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.tick.interval": "500ms",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
 
 
 class WarmUp(WorkerPlugin):
