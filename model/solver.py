@@ -117,6 +117,15 @@ class States(Sequence):
         return States(cone, gamma, d)
 
 
+def _spans(groups, start: int, K: int):
+    """The groups (step, t at its two ends, slice i:j of the sampled times) that cover some of
+    the K times from index `start` on, their slices made relative to `start`."""
+    for step, t0, t1, i, j in groups:
+        i, j = max(i - start, 0), min(j - start, K)
+        if j > i:
+            yield step, t0, t1, i, j
+
+
 def _counter(name):
     """The stepper's counter `name` (0 for the closed forms), as a property of the Solver."""
     return property(lambda self: 0 if self.stepper is None else getattr(self.stepper, name),
@@ -372,10 +381,7 @@ class Solver:
         K = len(tau)
         lo, hi, g_lo, g_hi = (np.empty(K) for _ in range(4))
         steps, starts = [], []
-        for step, t0, t1, i, j in groups:
-            i, j = max(i - start, 0), min(j - start, K)
-            if j <= i:
-                continue
+        for step, t0, t1, i, j in _spans(groups, start, K):
             lo[i:j], hi[i:j] = step.a0, step.a1
             g_lo[i:j], g_hi[i:j] = t0 - tau[i:j], t1 - tau[i:j]
             steps.append(step)
@@ -475,10 +481,7 @@ class Solver:
             return None
         K = len(tau)
         steps, ends, step_of = [], [], np.empty(K, dtype=np.intc)
-        for step, t0, t1, i, j in groups:
-            i, j = max(i - start, 0), min(j - start, K)
-            if j <= i:
-                continue
+        for step, t0, t1, i, j in _spans(groups, start, K):
             if step.coef is None:
                 return None
             step_of[i:j] = len(steps)

@@ -74,6 +74,10 @@ def mass_for_ratio(cone: Cone, ratio: float) -> float:
     return check_finite_positive("ratio", ratio, "M / m_a(R)") * added_mass_R(cone)
 
 
+# a cone's outputs before its first step (the FMUs' initial outputs: nothing has moved)
+NO_OUTPUT = dict.fromkeys(("F", "m_added", "acc", "F_rest", "F_body", "m_interface"), 0.0)
+
+
 class ElasticCone:
     """The cone as ConeFMU steps it with motion = input (see the module docstring)."""
 
@@ -84,8 +88,7 @@ class ElasticCone:
                              rtol=rtol)
         # M18: P_e = c_pe P.b' (b' in m/s), so dP_e/dt = c_pe P.b''
         self._c_pe = -cone.rho_s * cone.h * 2 * math.pi * cone.R**2
-        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0,
-                    "m_interface": 0.0}
+        self.out = dict(NO_OUTPUT)
 
     def step(self, t0: float, t1: float, V_in: float) -> dict:
         self.solver.motion.extend(t0, t1, V_in)          # as ConeFMU.step
@@ -111,8 +114,7 @@ class RigidCone:
         self.cone = cone
         self.zeta = -check_real("z0", z0, ">= 0 m") / (cone.R * math.sin(cone.beta))
         self._last = None
-        self.out = {"F": 0.0, "m_added": 0.0, "acc": 0.0, "F_rest": 0.0, "F_body": 0.0,
-                    "m_interface": 0.0}
+        self.out = dict(NO_OUTPUT)
 
     def step(self, t0: float, t1: float, V_in: float) -> dict:
         c = self.cone
