@@ -50,7 +50,7 @@ class Snapshot:
     """The state at one instant in SI units; `dimless` keeps the paper's variables."""
 
     __slots__ = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z",
-                 "acc", "m_added", "m_interface", "dimless")
+                 "acc", "m_added", "m_interface", "P_fe", "dimless")
 
 
 class States(Sequence):
@@ -65,12 +65,14 @@ class States(Sequence):
     of the shell that its modes keep from following the body, m_a - (2 pi / gamma) e.M^-1 e
     (e = P - gamma f) in units of rho R^3, negative where the wet modes carry more than
     the water's added mass (the paper's cases 1 and 2 throughout); m_added for the rigid
-    and quasi-static models."""
+    and quasi-static models. P_fe [kg m/s] is the water's and the shell's elastic momentum
+    (loads.momentum: M V + P_fe changes by the weight M g alone, (M34)), with P the modes'
+    moments int psi_n r dr (M18)."""
 
     FIELDS = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z", "acc",
-              "m_added", "m_interface")
+              "m_added", "m_interface", "P_fe")
 
-    def __init__(self, cone: Cone, gamma: float, dimless: dict):
+    def __init__(self, cone: Cone, gamma: float, dimless: dict, P: np.ndarray):
         d = self.dimless = dimless
         T_sc, R, V = cone.T_sc, cone.R, cone.V
         self.gamma = gamma
@@ -84,6 +86,8 @@ class States(Sequence):
         self.m_interface = (loads.added_mass(d["a"]) - (2 * math.pi / gamma) * d["eu"]) * wet
         self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"],
                              None if d.get("moving") is None else d["vdot"]) * cone.F_scale
+        self.P_fe = loads.momentum(d["a"], d["v"], d["bdot"], d["f"], P, gamma) * \
+            (cone.rho * R**3 * V)
 
     def __len__(self):
         return len(self.t)
@@ -98,7 +102,7 @@ class States(Sequence):
         s.b, s.bdot, s.bddot = self.b[i], self.bdot[i], self.bddot[i]
         s.V, s.z, s.acc, s.m_added = float(self.V[i]), float(self.z[i]), float(self.acc[i]), \
             float(self.m_added[i])
-        s.m_interface = float(self.m_interface[i])
+        s.m_interface, s.P_fe = float(self.m_interface[i]), float(self.P_fe[i])
         d = self.dimless
         s.dimless = {"t": float(d["t"][i]), "a": float(d["a"][i]), "adot": float(d["adot"][i]),
                      "b": d["b"][i], "bdot": d["bdot"][i], "bddot": d["bddot"][i],
@@ -106,7 +110,7 @@ class States(Sequence):
         return s
 
     @staticmethod
-    def join(parts: list, cone: Cone, gamma: float, moving: bool) -> "States":
+    def join(parts: list, cone: Cone, gamma: float, moving: bool, P: np.ndarray) -> "States":
         """The states of consecutive pieces (dicts of dimensionless arrays) as one."""
         keys = [k for k in parts[0] if k != "moving"]
         if len(parts) == 1:                 # one output time (an FMU step): nothing to join
@@ -114,7 +118,7 @@ class States(Sequence):
         else:
             d = {k: np.concatenate([p[k] for p in parts]) for k in keys}
         d["moving"] = True if moving else None
-        return States(cone, gamma, d)
+        return States(cone, gamma, d, P)
 
 
 def _spans(groups, start: int, K: int):
@@ -251,7 +255,7 @@ class Solver:
                               f"(t = {horizon * self.cone.T_sc!r} s)")
         if self.closed_form or len(tau) == 0:
             return States.join([self._closed_form_states(tau)], self.cone, self.gamma,
-                               self.moving)
+                               self.moving, self.system.P)
         if self.step is not None and tau[0] < self.t_step_start * (1 - 1e-14):
             raise ValueError(f"t = {float(t[0])} s lies before the last step (t >= "
                              f"{self.t_step_start * self.cone.T_sc} s): the solver only moves "
@@ -279,7 +283,7 @@ class Solver:
         parts += [self._impact_states(tau[i0:i][c], groups, i0 + c.start)
                   for c in self._chunks(i - i0)]
         parts += [self._penetration_states(tau[i:][c]) for c in self._chunks(len(tau) - i)]
-        return States.join(parts, self.cone, self.gamma, self.moving)
+        return States.join(parts, self.cone, self.gamma, self.moving, self.system.P)
 
     def _step_until(self, tau: float):
         """Take steps until the last one covers tau (t_step_end >= tau) or the impact stage is
@@ -590,6 +594,8 @@ class Solver:
 
     def set_state(self, state: dict) -> None:
         self.motion.set_state(state["motion"])
+        if state["stepper"] is None:        # from before first contact: drop the one made since
+            self.stepper = None
         self._start()
         if self.stepper is not None and state["stepper"] is not None:
             self.stepper.set_state(state["stepper"])

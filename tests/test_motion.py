@@ -170,6 +170,34 @@ def test_impulse_balance_of_the_elastic_free_drop(cone, M):
     assert np.abs(P_e).max() > 1e-3 * M * cone.V
 
 
+def test_momentum_of_water_and_shell_is_the_impulse_of_the_force():
+    """States.P_fe = P_f + P_e (loads.momentum, the iterated coupling's impulse): at constant
+    speed its change less the shell's P_e (from quadrature moments of psi_n, M18) is the
+    impulse of the force, int F dt by Simpson's rule on the pressure-integrated F (3.44),
+    through both stages (F = dP_f/dt, M12); in a free drop M V + P_fe = M V0 + M g t (M34)
+    with V from the solver's own momentum variables (M19). Measured 1.1e-9 of max P_fe
+    (P_e 2.5 % of it) and 5e-16 of M V0; a factor 1.05 on any of the three terms of
+    loads.momentum fails both."""
+    cone, N, g, M = CASE1, 12, 9.81, 5.0
+    first = model.Solver(cone, N, rtol=1e-10)
+    first.advance_to(1.5 * cone.T_sc)
+    t_star = first.t_star * cone.T_sc
+    t = np.concatenate([np.linspace(0.0, t_star * (1 - 1e-12), 3001),
+                        np.linspace(t_star * (1 + 1e-12), 2 * cone.T_sc, 3001)])
+    s = model.Solver(cone, N, rtol=1e-10).states(t)
+    P = _psi_moments_by_quadrature(model.get_tables(N, cone.nu))
+    P_e = -cone.rho_s * cone.h * 2 * np.pi * cone.R**2 * (s.bdot @ P)
+    impact = integrate.cumulative_simpson(s.F[:3001], x=t[:3001], initial=0.0)
+    after = integrate.cumulative_simpson(s.F[3001:], x=t[3001:], initial=0.0)
+    impulse = np.concatenate([impact, impact[-1] + after])
+    scale = np.abs(s.P_fe).max()
+    assert np.abs(s.P_fe - P_e - impulse).max() < 1e-7 * scale
+    assert np.abs(P_e).max() > 1e-3 * scale              # the shell's part is tested too
+    drop = model.Solver(cone, N, motion=FreeDrop(M, g=g)).states(t)
+    total = M * drop.V + drop.P_fe - M * (cone.V + g * t)
+    assert np.abs(total).max() < 1e-12 * M * cone.V
+
+
 # ------------------------------------------------------ prescribed speed, independently
 def _integrate_in_time(cone, N, vfun, vdfun, t_eval):
     """(b, q, a) in t from (M6), (M7) and (M9): db/dt = M^-1 (q - gamma v f(a)),

@@ -25,6 +25,7 @@ from scipy import integrate, optimize
 
 import model
 from model import Cone, Solver, SolverError, WagnerBreakdown, rigid_cone, simulate
+from model.dynamics.motion import InputSpeed
 
 N = 20
 X_PLOT = np.linspace(0.0, 1.0, 401)           # x / R for deflection maxima
@@ -488,3 +489,31 @@ def test_pressure_zero_on_dry_part(loads):
         assert np.all(loads.pressure(r, method)[i] == 0.0)
     # the plain series (3.33) does not vanish there: its truncation error, as in fig. 11
     assert np.abs(loads.pressure(r[:-1], "series")[i]).max() > 0.0
+
+
+def test_restoring_a_state_from_before_contact_after_passing_contact():
+    """An iterating master (model.analysis.coupling.iterated_step) restores the state of a
+    step's start after trying the step: the restored solver must go on as if the try had
+    not happened, also when the try crossed first contact (found 2026-12-22: the stepper
+    made at contact survived Solver.set_state of a state that had none, and the retried
+    step ran 290 N (4 %) off). Compared with the run that never tried."""
+    cone = Cone.case1()
+    h = cone.T_sc / 100
+
+    def run(try_first):
+        s = Solver(cone, 12, motion=InputSpeed(), z0=2e-3)
+        F = []
+        for k in range(60):
+            V = cone.V * (1 - 0.04 * k / 100)
+            if try_first:
+                saved = s.get_state()
+                s.motion.extend(k * h, (k + 1) * h, V, V + 0.3)
+                s.advance_to((k + 1) * h)
+                s.set_state(saved)
+            s.motion.extend(k * h, (k + 1) * h, V, V - 0.01)
+            F.append(s.advance_to((k + 1) * h).F)
+        return np.array(F)
+
+    plain, retried = run(False), run(True)
+    assert np.abs(plain).max() > 1e3
+    np.testing.assert_array_equal(retried, plain)

@@ -19,7 +19,7 @@ from scipy import special
 
 __all__ = ["singular_coefficient", "force", "added_mass", "rigid_wetted_radius", "RIGID_ADOT",
            "rigid_singular_coefficient", "quasi_static_b", "pressure_modes", "pressure",
-           "psi_moments", "force_series"]
+           "psi_moments", "force_series", "momentum"]
 
 RIGID_ADOT = 4.0 / math.pi          # da/dt of the rigid cone: a = 4 t / pi
 
@@ -40,6 +40,15 @@ def added_mass(a):
     """m_a = 4 a^3 / 3, the added mass of the wetted disc of radius a in a half-space, in
     units of rho R^3 (M10)."""
     return (4.0 / 3.0) * np.asarray(a, dtype=float) ** 3
+
+
+def momentum(a, v, bdot, f, P, gamma: float):
+    """P_f + P_e = m_a(a) v + 2 pi f(a).b' - (2 pi / gamma) P.b' in units of rho R^3 V: the
+    water's momentum (M19, F = dP_f/dt by (M12)) and the shell's elastic momentum relative to
+    the frame (M18), downward positive; a, v (...), b', f (..., N), P (N,). With the body's
+    M V it makes the momentum that only gravity changes, (M34)."""
+    return (added_mass(a) * v + 2.0 * math.pi * (f * bdot).sum(axis=-1)
+            - (2.0 * math.pi / gamma) * (bdot @ P))
 
 
 def rigid_wetted_radius(t):
