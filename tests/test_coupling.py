@@ -320,3 +320,86 @@ def test_elastic_exchange_of_F_body_extrapolated_and_the_interface_mass():
         (water, interface)
     assert err(0.5, "corrected", "m_added") is None
     assert err(0.5, "corrected", "m_interface") is not None
+
+
+# ------------------------------------------------------------- the iterated exchange (§5)
+def _iterated(ratio, div, n_modes=12, **kw):
+    M = cp.mass_for_ratio(CASE1, ratio)
+    run = cp.coupled_drop(CASE1, M, T / div, 3.0 * T, "iterated", z0=Z0, n_modes=n_modes, **kw)
+    ref = cp.reference_drop(CASE1, M, run.t, z0=Z0, n_modes=n_modes)
+    return run, cp.compare(run, ref)
+
+
+@pytest.fixture(scope="module")
+def iterated_ratio_0_1():
+    return {div: _iterated(0.1, div) for div in (30, 100)}
+
+
+def test_iterated_exchange_meets_1_percent_at_ratio_0_1_where_every_explicit_one_fails(
+        iterated_ratio_0_1):
+    """Issue 17's goal: stable and within 1 % of model.FreeDrop (the monolithic run, its own
+    integration of (M19)) at M / m_a(R) = 0.1 with h = T_sc/100, over 3 T_sc through t*.
+    Measured (N = 12): e_V 3.2e-4, e_F 2.1e-3, 2.7 cone steps per communication step; the
+    plain exchange of the same cone diverges or misses by 7 % there (the test above)."""
+    run, err = iterated_ratio_0_1[100]
+    assert run.status == "ok", run.reason
+    assert err["e_V"] < 1e-3 and err["e_F"] < 1e-2, err
+    assert run.iterations.max() <= 4 and run.iterations.mean() < 3.0, run.iterations
+
+
+def test_iterated_exchange_error_falls_like_h_squared(iterated_ratio_0_1):
+    """The cone sees V linear over the step and the body the step's exact impulse: second
+    order (measured 2.2 on V, 2.0 on F from T_sc/30 to T_sc/100 at ratio 0.1; 1.8 on V at
+    ratio 100)."""
+    (_, e30), (_, e100) = iterated_ratio_0_1[30], iterated_ratio_0_1[100]
+    order_V = math.log(e30["e_V"] / e100["e_V"]) / math.log(100 / 30)
+    order_F = math.log(e30["e_F"] / e100["e_F"]) / math.log(100 / 30)
+    assert order_V > 1.8 and order_F > 1.7, (order_V, order_F, e30, e100)
+    heavy = [_iterated(100.0, div)[1]["e_V"] for div in (30, 100)]
+    assert math.log(heavy[0] / heavy[1]) / math.log(100 / 30) > 1.6, heavy
+    assert heavy[1] < 1e-6, heavy
+
+
+def test_iterated_exchange_balances_momentum_at_every_communication_point():
+    """M V + P_fe = M V0 + M g t at the step ends (M34) to the iteration's tolerance: the
+    body's mean force over a step is the momentum the water and the shell took."""
+    M = cp.mass_for_ratio(CASE1, 0.5)
+    side = cp.ElasticCone(CASE1, 8, Z0)
+    body = cp.RigidBody(M, V0=CASE1.V, z0=-Z0)
+    h, slope, V_prev = T / 50, -1.0, None
+    for k in range(100):
+        V_in = body.V
+        guess = V_in + (V_in - V_prev if V_prev is not None else 9.81 * h)
+        V_prev = V_in
+        _, slope = cp.iterated_step(side, body, k * h, (k + 1) * h, guess, slope, 1e-12)
+        total = M * body.V + side.out["P_fe"] - M * (CASE1.V + 9.81 * (k + 1) * h)
+        assert abs(total) < 1e-9 * M * CASE1.V, (k, total)
+
+
+def test_iterated_exchange_retries_a_trial_on_which_the_cone_breaks_down(monkeypatch):
+    """At h = T_sc/10 a secant trial speed is far enough off for the Wagner condition to
+    break in the cone (measured: one trial in the run); iterated_step tries again halfway
+    back to the last speed that ran, and the run ends ok."""
+    failed = []
+    step = cp.ElasticCone.step
+
+    def counted(self, *args, **kw):
+        try:
+            return step(self, *args, **kw)
+        except ArithmeticError as exc:
+            failed.append(exc)
+            raise
+
+    monkeypatch.setattr(cp.ElasticCone, "step", counted)
+    run, err = _iterated(0.1, 10)
+    assert run.status == "ok", run.reason
+    assert failed and all(isinstance(e, model.WagnerBreakdown) for e in failed), failed
+    assert err["e_V"] < 0.1, err
+
+
+def test_iterated_step_that_cannot_converge_is_reported_not_hidden():
+    M = cp.mass_for_ratio(CASE1, 0.1)
+    run = cp.coupled_drop(CASE1, M, T / 100, 1.0 * T, "iterated", z0=Z0, n_modes=8,
+                          tol=1e-30)
+    assert run.diverged and "CouplingError" in run.reason and "cone steps" in run.reason, \
+        run.reason

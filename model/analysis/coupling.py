@@ -52,15 +52,17 @@ from ..solver import Solver
 from .fidelity import simulate
 
 __all__ = ["SCHEMES", "FORCES", "ADDED_MASSES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone",
-           "Coupled",
+           "Coupled", "CouplingError", "iterated_step", "ITERATIONS", "ITERATION_TOL",
            "coupled_drop", "from_histories", "speed_bound", "reference_drop", "compare",
            "added_mass_R", "mass_for_ratio",
            "spurious_growth", "classify"]
 
-SCHEMES = ("plain", "corrected")
+SCHEMES = ("plain", "corrected", "iterated")
 FORCES = ("F", "F_body")
 ADDED_MASSES = ("m_added", "m_interface")
 V_BOUND_FACTOR = 1.05
+ITERATIONS = 12           # cone steps per communication step at most (iterated)
+ITERATION_TOL = 1e-9      # |V_body - V_cone| at the step's end, relative to V0 (iterated)
 BREAKDOWNS = (ArithmeticError, MotionError)     # WagnerBreakdown, SolverError are Arithmetic
 
 
@@ -75,7 +77,8 @@ def mass_for_ratio(cone: Cone, ratio: float) -> float:
 
 
 # a cone's outputs before its first step (the FMUs' initial outputs: nothing has moved)
-NO_OUTPUT = dict.fromkeys(("F", "m_added", "acc", "F_rest", "F_body", "m_interface"), 0.0)
+NO_OUTPUT = dict.fromkeys(("F", "m_added", "acc", "F_rest", "F_body", "m_interface", "P_fe"),
+                          0.0)
 
 
 class ElasticCone:
@@ -90,14 +93,23 @@ class ElasticCone:
         self._c_pe = -cone.rho_s * cone.h * 2 * math.pi * cone.R**2
         self.out = dict(NO_OUTPUT)
 
-    def step(self, t0: float, t1: float, V_in: float) -> dict:
-        self.solver.motion.extend(t0, t1, V_in)          # as ConeFMU.step
+    def step(self, t0: float, t1: float, V_in: float, V_end: float | None = None) -> dict:
+        """One communication step; V_end: the speed at t1 (linear from V_in), for the
+        iterated scheme (else the input's slope of the last two values, as ConeFMU)."""
+        self.solver.motion.extend(t0, t1, V_in, V_end)          # as ConeFMU.step
         s = self.solver.advance_to(t1)
         F_body = s.F + self._c_pe * float(self.solver.system.P @ s.bddot)
         self.out = {"F": s.F, "m_added": s.m_added, "acc": s.acc,
                     "F_rest": s.F - s.m_added * s.acc, "F_body": F_body,
-                    "m_interface": s.m_interface}
+                    "m_interface": s.m_interface, "P_fe": s.P_fe}
         return self.out
+
+    def get_state(self):
+        return self.solver.get_state(), dict(self.out)
+
+    def set_state(self, state) -> None:
+        self.solver.set_state(state[0])
+        self.out = dict(state[1])
 
 
 _NO_MODES = np.zeros(1)
@@ -116,11 +128,14 @@ class RigidCone:
         self._last = None
         self.out = dict(NO_OUTPUT)
 
-    def step(self, t0: float, t1: float, V_in: float) -> dict:
+    def step(self, t0: float, t1: float, V_in: float, V_end: float | None = None) -> dict:
         c = self.cone
         T, V0 = c.T_sc, c.V
         tau0, tau1, v = t0 / T, t1 / T, V_in / V0
-        slope = 0.0 if self._last is None else (v - self._last[1]) / (tau0 - self._last[0])
+        if V_end is not None:
+            slope = (V_end / V0 - v) / (tau1 - tau0)
+        else:
+            slope = 0.0 if self._last is None else (v - self._last[1]) / (tau0 - self._last[0])
         self._last = (tau0, v)
         h = tau1 - tau0
         self.zeta += v * h + slope * h * h / 2
@@ -134,8 +149,15 @@ class RigidCone:
         m_kg, acc = m * c.rho * c.R**3, slope * V0 / T
         F_N = F * c.F_scale
         self.out = {"F": F_N, "m_added": m_kg, "acc": acc, "F_rest": F_N - m_kg * acc,
-                    "F_body": F_N, "m_interface": m_kg}
+                    "F_body": F_N, "m_interface": m_kg, "P_fe": m_kg * v1 * V0}
         return self.out
+
+    def get_state(self):
+        return self.zeta, self._last, dict(self.out)
+
+    def set_state(self, state) -> None:
+        self.zeta, self._last, out = state
+        self.out = dict(out)
 
 
 @dataclass
@@ -150,6 +172,7 @@ class Coupled:
     status: str = "ok"
     reason: str = ""
     options: dict = field(default_factory=dict)
+    iterations: np.ndarray | None = None       # the cone's steps per communication step
 
     @property
     def diverged(self) -> bool:
@@ -165,16 +188,77 @@ def _check_choice(name, value, allowed):
     return value
 
 
+class CouplingError(ArithmeticError):
+    """The iterated coupling did not converge within its iterations."""
+
+
+def iterated_step(side, body, t0: float, t1: float, guess: float, slope: float,
+                  tol: float, max_iter: int = ITERATIONS) -> tuple[int, float]:
+    """One communication step of the iterated (implicit) exchange: the body's speed at t1 is
+    the root W of
+
+        r(W) = V_body(t1; F = [P_fe(t1; W) - P_fe(t0)] / h) - W,
+
+    the cone driven with V linear from the body's V(t0) to W over the step, the body with
+    the step's mean force, the momentum the water and the shell took over it, so that
+    M V + P_fe grows by M g h exactly, as in the monolithic model (M34) (docs/coupling.md
+    §5). Each evaluation restarts both sides from their saved states (a master's
+    fmi2GetFMUstate / fmi2SetFMUstate). Secant iterations from `guess` with the slope dr/dW
+    `slope` (the last step's, carried over: an interface quasi-Newton method of one
+    unknown) until |r| <= tol [m/s]; a trial on which the cone breaks down (WagnerBreakdown:
+    a speed far off) is retried halfway back to the last speed that ran. Returns (cone
+    steps taken, the last secant slope); CouplingError if max_iter steps leave |r| > tol,
+    the cone's error if it breaks down at the step's start speed."""
+    h = t1 - t0
+    cone_state, body_state = side.get_state(), body.get_state()
+    V0, P0 = body.V, side.out["P_fe"]
+
+    def residual(W):
+        side.set_state(cone_state)
+        body.set_state(body_state)
+        out = side.step(t0, t1, V0, V_end=W)
+        body.step(t0, h, F=(out["P_fe"] - P0) / h)
+        return body.V - W
+
+    # A trial speed far off (a coarse step, a light body) may make the Wagner condition
+    # break on the trial: halve the way back toward the last speed that ran (the step's
+    # start speed at first); a breakdown at that speed itself is the run's.
+    n, W_ok, W, r = 0, V0, None, None
+    trial = guess
+    while True:
+        n += 1
+        try:
+            r_new = residual(trial)
+        except BREAKDOWNS:
+            if n >= max_iter or trial == W_ok:
+                raise
+            trial = W_ok if abs(trial - W_ok) <= tol else 0.5 * (trial + W_ok)
+            continue
+        if W is not None and trial != W and r_new != r:
+            slope = (r_new - r) / (trial - W)
+        W, r, W_ok = trial, r_new, trial
+        if abs(r) <= tol:
+            return n, slope
+        if n >= max_iter:
+            raise CouplingError(f"the iterated coupling left |V_body - V_cone| = {abs(r):.3g} "
+                                f"m/s > {tol:.3g} m/s after {n} cone steps over "
+                                f"[{t0:.6g}, {t1:.6g}] s")
+        trial = W - r / slope
+
+
 def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str = "plain",
                  extrapolate: int = 0, g: float = 9.81, z0: float = 0.0,
                  cone_model: str = "elastic", n_modes: int = 20, rtol: float = DEFAULT_RTOL,
                  force: str = "F", mass_factor: float = 1.0,
-                 added_mass: str = "m_added") -> Coupled:
+                 added_mass: str = "m_added", tol: float = ITERATION_TOL) -> Coupled:
     """The Jacobi co-simulation of `cone` (speed cone.V at t = 0, vertex z0 [m] above the
     water) and a body of `mass` [kg], communication step `step` [s] up to t_end [s].
 
     scheme: "plain" (the body gets `force`, M V' = M g - F) or "corrected" (it also gets
-    m_added and F_rest = force - m_added acc, (M + m_added) V' = M g - F_rest); extrapolate:
+    m_added and F_rest = force - m_added acc, (M + m_added) V' = M g - F_rest) or
+    "iterated" (each step repeated until the body and the cone agree on the speed at its
+    end, `iterated_step`; force, added_mass, mass_factor and extrapolate do not apply; tol
+    its residual tolerance relative to V0); extrapolate:
     the body's (0 held, 1 linear); cone_model: "elastic" (ConeFMU's Solver, shell model,
     n_modes, rtol) or "rigid" (RigidCone); force: "F" (ConeFMU's output) or "F_body" (M40);
     mass_factor: the corrected body is given m = mass_factor m_added (1: the scheme; other
@@ -199,38 +283,49 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     t = np.arange(n + 1) * step
     V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     V[0], z[0], F[0] = body.V, body.z, 0.0
+    iterations = np.zeros(n, dtype=int) if scheme == "iterated" else None
+    slope, V_prev = -1.0, None
+    tol = check_finite_positive("tol", tol, "> 0, relative to V0") * abs(cone.V)
     bound = speed_bound(cone, mass, cone_model)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
                 mass_factor=mass_factor, added_mass=added_mass)
+    def stopped(reason: str) -> Coupled:
+        return Coupled(t, V, z, F, DIVERGED, reason, opts, iterations)
+
     k = 0
     try:
         for k in range(n):
             t0, t1 = t[k], t[k + 1]
             V_in, out = body.V, side.out                 # Jacobi: both at t_k
-            side.step(t0, t1, V_in)
-            if scheme == "plain":
+            if scheme == "iterated":
+                # guess: V continued linearly; before contact the first slope is dr/dW = -1
+                # (no water: the body's speed does not depend on the cone's)
+                guess = V_in + (V_in - V_prev if V_prev is not None else g * step)
+                if out["m_added"] == 0.0:
+                    slope = -1.0
+                V_prev = V_in
+                iterations[k], slope = iterated_step(side, body, t0, t1, guess, slope, tol)
+            elif scheme == "plain":
+                side.step(t0, t1, V_in)
                 body.step(t0, step, F=out[force])
             else:
+                side.step(t0, t1, V_in)
                 m_hat = mass_factor * out[added_mass]
                 body.step(t0, step, F=out[force], m_added=m_hat,
                           F_rest=out[force] - m_hat * out["acc"])
             V[k + 1], z[k + 1], F[k + 1] = body.V, body.z, side.out["F"]
             if not (math.isfinite(body.V) and math.isfinite(side.out["F"])):
-                return Coupled(t, V, z, F, DIVERGED, f"non-finite value at t = {t1:.6g} s",
-                               opts)
+                return stopped(f"non-finite value at t = {t1:.6g} s")
             limit = bound * (cone.V + g * t1)
             if abs(body.V) > limit:
-                return Coupled(t, V, z, F, DIVERGED,
-                               f"|V| = {abs(body.V):.4g} m/s > {limit:.4g} m/s at t = "
-                               f"{t1:.6g} s (energy bound)", opts)
-    except BREAKDOWNS as exc:
-        return Coupled(t, V, z, F, DIVERGED,
-                       f"{type(exc).__name__} at t = {t[k + 1]:.6g} s: {exc}", opts)
+                return stopped(f"|V| = {abs(body.V):.4g} m/s > {limit:.4g} m/s at t = "
+                               f"{t1:.6g} s (energy bound)")
+    except BREAKDOWNS as exc:     # CouplingError too
+        return stopped(f"{type(exc).__name__} at t = {t[k + 1]:.6g} s: {exc}")
     except ValueError as exc:       # the body refuses a non-finite input from the cone
-        return Coupled(t, V, z, F, DIVERGED, f"ValueError at t = {t[k + 1]:.6g} s: {exc}",
-                       opts)
-    return Coupled(t, V, z, F, "ok", "", opts)
+        return stopped(f"ValueError at t = {t[k + 1]:.6g} s: {exc}")
+    return Coupled(t, V, z, F, "ok", "", opts, iterations)
 
 
 def speed_bound(cone: Cone, mass: float, cone_model: str = "elastic") -> float:

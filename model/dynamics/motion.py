@@ -388,25 +388,36 @@ class BoundMotion:
         self.t_contact, self.v_contact = state["t_contact"], state["v_contact"]
         self.gs = state["gs"]
 
-    def extend(self, t0: float, t1: float, V: float) -> None:
-        """An input's next interval [t0, t1] [s] with the speed V [m/s] at t0 (InputSpeed)."""
+    def extend(self, t0: float, t1: float, V: float, V_end: float | None = None) -> None:
+        """An input's next interval [t0, t1] [s] with the speed V [m/s] at t0 (InputSpeed);
+        V_end [m/s], if given, is the speed at t1 (linear in between: an iterated coupling's
+        guess of the body's speed at the end of the step) in place of the slope of the last
+        two values."""
         T, V0 = self.scales
-        V = check_real("V_in", V, "(a speed in m/s)")
-        if not math.isfinite(V):
-            raise MotionError(f"the input speed V_in = {V!r} m/s at t = {t0!r} s is not finite")
+        V = self._finite_input(V, t0)
         a, b, v = t0 / T, t1 / T, V / V0
         p = self.pieces
         if abs(a - p.end) > 1e-9 * max(1.0, abs(a)):
             raise MotionError(f"the input interval starts at t = {t0!r} s, the last one "
                               f"ended at {p.end * T!r} s")
-        slope = 0.0 if self.last_input is None else \
-            (v - self.last_input[1]) / (a - self.last_input[0])
+        if V_end is not None:
+            slope = (self._finite_input(V_end, t1) / V0 - v) / (b - a)
+        else:
+            slope = 0.0 if self.last_input is None else \
+                (v - self.last_input[1]) / (a - self.last_input[0])
         self.last_input = (a, v)
         p.append(b, [v, slope, 0.0, 0.0])
         if self.t_contact is None:
             self._input_contact()
         elif self.v_contact is None:
             self._contact_at(self.t_contact)
+
+    @staticmethod
+    def _finite_input(V, t) -> float:
+        V = check_real("V_in", V, "(a speed in m/s)")
+        if not math.isfinite(V):
+            raise MotionError(f"the input speed V_in = {V!r} m/s at t = {t!r} s is not finite")
+        return V
 
     def _input_contact(self):
         """First contact within the intervals given so far (Z(t) = z0), if any."""
