@@ -422,6 +422,19 @@ def test_drop_command(fmus, tmp_path):
     assert iface.returncode == 0, iface.stderr[-3000:]
     largest = float(iface.stdout.split("largest: ")[1].split()[0])
     assert "corrected_interface exchange" in iface.stdout and largest < 1e-3, iface.stdout
+    # the iterated exchange (fmpy, saved states) for a body of a tenth of m_a(R), where
+    # every explicit exchange fails (measured over 3 ms at T_sc/100: V 3.2e-4, F 1.4e-3)
+    light = subprocess.run([sys.executable, "-m", "conefmu.cli", "drop", "--no-build",
+                            "--dist", str(dist), "--out", str(tmp_path / "light"), "--mass",
+                            "0.28", "--t-end", "2e-3", "--step", "1.6159e-5", "--scheme",
+                            "iterated"], capture_output=True, text=True, timeout=600)
+    assert light.returncode == 0, light.stderr[-3000:]
+    largest = float(light.stdout.split("largest: ")[1].split()[0])
+    assert "fmpy iterated" in light.stdout and largest < 1e-2, light.stdout
+    refused = subprocess.run([sys.executable, "-m", "conefmu.cli", "drop", "--no-build",
+                              "--dist", str(dist), "--scheme", "iterated", "--algorithm",
+                              "ecco"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "--algorithm" in refused.stderr, refused.stderr
 
 
 # ------------------------------------------------- the stability bench's libcosim cells
@@ -483,3 +496,39 @@ def test_stability_bench_refuses_a_libcosim_set_up_error_instead_of_a_cell(fmus)
     bench = _stability_bench()
     with pytest.raises(RuntimeError, match=r"no step made .*N = 20"):
         bench.libcosim_study(cosim, fmus, (100.0,), (10,), schemes=("plain",), n_modes=20)
+
+
+def test_iterated_fmpy_master_meets_the_ratio_0_1_goal_and_equals_the_library(fmus):
+    """The iterated exchange (docs/coupling.md §5, (M42)) over the two FMUs in fmpy:
+    ConeFMU with input_end = 1 (V linear to V_in_end over each step) and DropBody with the
+    step's mean force, each step repeated from fmi2GetFMUstate until they agree on V. At
+    M / m_a(R) = 0.1 and h = T_sc/100, where every explicit exchange fails (docs/coupling.md
+    §4), within 1 % of model.FreeDrop (measured, N = 12: V 3.2e-4, F 2.1e-3), and equal to
+    the library's master (model.analysis.coupling, the same iterated_step on the Solver and
+    RigidBody) to the last bit."""
+    from model.analysis import coupling as cp
+    mass, h = 0.1 * M_A, CASE1.T_sc / 100
+    cone, body = cosim.drop_parameters(CASE1, mass=mass, height=2e-3, n_modes=12)
+    run, iterations = cosim.run_fmpy_iterated(cone, body, h, 3 * CASE1.T_sc, fmus=fmus)
+    assert run.ok, run.status
+    err = free_drop_errors(run, CASE1, mass, 2e-3, n_modes=12)
+    assert err["V"] < 1e-3 and err["F"] < 1e-2, err
+    lib = cp.coupled_drop(CASE1, mass, h, 3 * CASE1.T_sc, "iterated", z0=2e-3, n_modes=12)
+    np.testing.assert_array_equal(run.V, lib.V[1:])
+    np.testing.assert_array_equal(run.F, lib.F[1:])
+    np.testing.assert_array_equal(iterations, lib.iterations)
+
+
+def test_iterated_fmpy_master_retries_a_discarded_trial_like_the_library(fmus):
+    """At h = T_sc/10 (ratio 0.1) one trial speed makes the Wagner condition break in the
+    cone (measured: one trial in 30 steps, N = 12 and 20): ConeFMU discards that doStep,
+    the master restores the saved state and tries halfway back (iterated_step), as the
+    library does with the WagnerBreakdown: the same run to the last bit, no crash."""
+    from model.analysis import coupling as cp
+    mass, h = 0.1 * M_A, CASE1.T_sc / 10
+    cone, body = cosim.drop_parameters(CASE1, mass=mass, height=2e-3, n_modes=12)
+    run, iterations = cosim.run_fmpy_iterated(cone, body, h, 3 * CASE1.T_sc, fmus=fmus)
+    assert run.ok, run.status
+    lib = cp.coupled_drop(CASE1, mass, h, 3 * CASE1.T_sc, "iterated", z0=2e-3, n_modes=12)
+    np.testing.assert_array_equal(run.V, lib.V[1:])
+    np.testing.assert_array_equal(iterations, lib.iterations)

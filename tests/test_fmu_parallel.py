@@ -57,7 +57,7 @@ def run(speeds, steps=150, step_ns=100_000):
     variables = list(ex.slave_variables(idx[0]))
     vr = {v.name.decode(): v.reference for v in variables}
     outs = [v.reference for v in variables if v.causality == 2 and v.type == 0]  # Real outputs
-    assert len(outs) == 52, len(outs)        # 50 before m_interface, F_rest_interface
+    assert len(outs) == 53, len(outs)        # 50 before m_interface, F_rest_interface, P_fe
     for i, v in zip(idx, speeds):
         assert ex.real_initial_value(i, vr["V"], v)
     rows = [[] for _ in speeds]

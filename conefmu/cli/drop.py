@@ -1,6 +1,8 @@
 """`conefmu drop`: the coupled drop test in libcosim (ConeFMU with motion = input and
 DropBody exchanging force and speed, conefmu.cosim) against the monolithic model.FreeDrop:
-out/drop.csv, out/drop_*.png and the largest difference printed."""
+out/drop.csv, out/drop_*.png and the largest difference printed. `--scheme iterated` runs
+the iterated exchange instead (fmpy with saved FMU states, conefmu.cosim.run_fmpy_iterated:
+libcosim never repeats a step)."""
 
 from __future__ import annotations
 
@@ -39,10 +41,20 @@ def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
         print(f"built {fmus[0]} and {fmus[1]}")
     else:
         fmus = (dist / "ConeFMU.fmu", dist / "DropBody.fmu")
+    iterated = scheme == "iterated"
+    if iterated and algorithm != "fixed":
+        raise CliError("--scheme iterated runs its own fixed steps (fmpy); --algorithm "
+                       f"{algorithm} is libcosim's")
     cone_p, body_p = cosim.drop_parameters(cone, mass=mass, height=height, n_modes=n_modes,
-                                           scheme=scheme, extrapolate=extrapolate)
-    run = cosim.run_libcosim(cone_p, body_p, step, t_end, scheme=scheme,
-                             algorithm=algorithm, fmus=fmus, isolated=True)
+                                           scheme="plain" if iterated else scheme,
+                                           extrapolate=extrapolate)
+    if iterated:
+        run, iterations = cosim.run_fmpy_iterated(cone_p, body_p, step, t_end, fmus=fmus)
+        algorithm = f"fmpy iterated ({iterations.mean():.2f} cone steps per step)"
+    else:
+        run = cosim.run_libcosim(cone_p, body_p, step, t_end, scheme=scheme,
+                                 algorithm=algorithm, fmus=fmus, isolated=True)
+        algorithm = f"libcosim {algorithm}"
     if len(run.t) == 0:
         raise CliError(f"the coupled run made no step: {run.status}")
     ref = model.simulate(cone, n_modes, t_eval=np.r_[0.0, run.t],
@@ -60,7 +72,7 @@ def run_drop(out="out", dist="dist", mass: float = 5.0, V0: float = 8.28,
     ratio = mass / (4.0 * cone.rho * cone.R**3 / 3.0)
     print(f"wrote {out / 'drop.csv'} and the plots drop_*.png in {out}/")
     print(f"case 1, M = {mass:g} kg (mass ratio M / m_a(R) = {ratio:.4g}), V0 = {V0:g} m/s, "
-          f"{scheme} exchange, libcosim {algorithm}, step {step:g} s = T_sc / "
+          f"{scheme} exchange, {algorithm}, step {step:g} s = T_sc / "
           f"{cone.T_sc / step:.4g}, {len(run.t)} steps to {run.t[-1] * 1e3:.4g} ms: "
           f"{run.status}")
     worst = max(("V [m/s]", "z [m]", "F [N]"), key=diffs.get)
@@ -77,7 +89,8 @@ def _plots(out, t, pairs, mass, step, scheme, algorithm):
     groups = {"drop_V.png": ["V [m/s]"], "drop_z.png": ["z [m]"], "drop_F.png": ["F [N]"],
               "drop_gauge_strains.png": [k for k in pairs if k.startswith("gauge")
                                          and "xx_outer" in k]}
-    overlay_plots(out, t, pairs, groups, ("libcosim", "model.FreeDrop (monolithic)"),
+    overlay_plots(out, t, pairs, groups, (algorithm.split(" (")[0],
+                                           "model.FreeDrop (monolithic)"),
                   f"coupled drop, case 1, M = {mass:g} kg: {scheme} exchange, {algorithm}, "
                   f"step {step * 1e6:g} us")
 
@@ -107,10 +120,13 @@ def add_arguments(parser) -> None:
     parser.add_argument("--step", type=_positive, default=1e-5,
                         help="communication step [s] (1e-5 = T_sc / 162)")
     parser.add_argument("--t-end", type=_positive, default=4e-3, help="end time [s] (4e-3)")
-    parser.add_argument("--scheme", choices=("plain", "corrected", "corrected_interface"),
+    parser.add_argument("--scheme", choices=("plain", "corrected", "corrected_interface",
+                                             "iterated"),
                         default="plain",
-                        help="exchange: plain (F, V), corrected (also m_added, F_rest) or "
-                             "corrected_interface (m_interface, F_rest_interface: M41)")
+                        help="exchange: plain (F, V), corrected (also m_added, F_rest), "
+                             "corrected_interface (m_interface, F_rest_interface: M41) or "
+                             "iterated (each step repeated until body and cone agree, in "
+                             "fmpy: stable for light bodies, docs/coupling.md section 5)")
     parser.add_argument("--extrapolate", type=int, choices=(0, 1), default=0,
                         help="DropBody's inputs over a step: 0 held, 1 continued linearly")
     parser.add_argument("--algorithm", choices=("fixed", "ecco"), default="fixed",

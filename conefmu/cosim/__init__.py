@@ -12,13 +12,13 @@ and speed in a co-simulation master. `system` writes the system files (OSP and S
 Not shipped in the FMUs (conefmu.build leaves it out).
 """
 
-from .run import (CoupledRun, build_fmus, free_drop_errors, run_fmpy_ssp, run_libcosim,
-                  run_libcosim_many,
-                  run_osp_config, run_ssp_file)
+from .run import (CoupledRun, build_fmus, free_drop_errors, run_fmpy_iterated, run_fmpy_ssp,
+                  run_libcosim, run_libcosim_many, run_osp_config, run_ssp_file)
 from .system import (ALGORITHMS, SCHEMES, connections, drop_parameters, ecco_parameters,
                      write_examples)
 
-__all__ = ["CoupledRun", "build_fmus", "free_drop_errors", "run_fmpy_ssp", "run_libcosim",
+__all__ = ["CoupledRun", "build_fmus", "free_drop_errors", "run_fmpy_iterated", "run_fmpy_ssp",
+           "run_libcosim",
            "run_libcosim_many",
            "run_osp_config",
            "run_ssp_file", "ALGORITHMS", "SCHEMES", "connections", "drop_parameters",

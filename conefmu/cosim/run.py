@@ -6,7 +6,12 @@
   cone.V_in - body.V / body.F), or `run_osp_config(path, t_end)` from an
   OspSystemStructure.xml (examples/drop_test);
 * FMPy's SSP support: `run_fmpy_ssp(cone_params, body_params, step, t_end, scheme)` writes
-  an .ssp and runs `fmpy.ssp.simulation.simulate_ssp` (a fixed-step Jacobi loop).
+  an .ssp and runs `fmpy.ssp.simulation.simulate_ssp` (a fixed-step Jacobi loop);
+* an iterating master over fmpy (`run_fmpy_iterated`): each step repeated from the FMUs'
+  saved states (fmi2GetFMUstate / fmi2SetFMUstate) until body and cone agree on the speed
+  at its end, model.analysis.coupling.iterated_step on the two FMUs (docs/coupling.md §5):
+  the cure of the added-mass instability, which libcosim's and FMPy's fixed-step
+  algorithms cannot run (they never repeat a step).
 
 Each returns a `CoupledRun`: time histories at the communication points after t = 0 (the
 body's V, z, acc; the cone's F, m_added, F_rest, Pdot_e, a and the gauge strains), numpy
@@ -38,7 +43,7 @@ import numpy as np
 from . import system
 
 __all__ = ["CoupledRun", "free_drop_errors", "run_libcosim", "run_libcosim_many", "run_osp_config",
-           "run_fmpy_ssp", "run_ssp_file", "build_fmus", "STRAINS"]
+           "run_fmpy_ssp", "run_ssp_file", "run_fmpy_iterated", "build_fmus", "STRAINS"]
 
 STRAINS = ("xx_inner", "xx_outer", "tt_inner", "tt_outer")
 _CONE_OUT = ("F", "m_added", "F_rest", "Pdot_e", "a")
@@ -408,6 +413,162 @@ def run_fmpy_ssp(cone_params: dict, body_params: dict, step: float, t_end: float
                                system.ssd(cone_params, body_params, step, t_end, scheme),
                                cone_fmu, body_fmu)
         return run_ssp_file(ssp, step, t_end)
+
+
+# ------------------------------------------------------------------ the iterating master
+class _FmpySlave:
+    """One FMU in fmpy (FMU2Slave), instantiated and initialised with `params` (names ->
+    values, set by their declared type); get_state / set_state are fmi2GetFMUstate /
+    fmi2SetFMUstate, keeping one saved state at a time (the last is freed when the next is
+    taken: a step needs only its start)."""
+
+    def __init__(self, path, params: dict, name: str):
+        import fmpy
+        from fmpy.fmi2 import FMU2Slave
+        md = fmpy.read_model_description(str(path))
+        self._dir = fmpy.extract(str(path))
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        types = {v.name: v.type for v in md.modelVariables}
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=self._dir,
+                             modelIdentifier=md.coSimulation.modelIdentifier,
+                             instanceName=name)
+        self.fmu.instantiate(loggingOn=False)
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        setters = {"Real": (self.fmu.setReal, float), "Integer": (self.fmu.setInteger, int),
+                   "Boolean": (self.fmu.setBoolean, bool), "String": (self.fmu.setString, str)}
+        for key, value in params.items():
+            setter, cast = setters[types[key]]
+            setter([self.vr[key]], [cast(value)])
+        self.fmu.exitInitializationMode()
+        self._saved = None
+
+    def real(self, *names) -> list:
+        return self.fmu.getReal([self.vr[n] for n in names])
+
+    def set_real(self, **values) -> None:
+        self.fmu.setReal([self.vr[n] for n in values], [float(v) for v in values.values()])
+
+    def save(self):
+        if self._saved is not None:
+            self.fmu.freeFMUstate(self._saved)
+        self._saved = self.fmu.getFMUstate()
+        return self._saved
+
+    def close(self) -> None:
+        import shutil
+        if self._saved is not None:
+            self.fmu.freeFMUstate(self._saved)
+            self._saved = None
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+
+class StepDiscarded(ArithmeticError):
+    """ConeFMU discarded a step (fmi2Discard: a Wagner breakdown, the cause in its log), an
+    error iterated_step treats as the cone's breakdown on a trial speed."""
+
+
+class FmuCone:
+    """ConeFMU (motion = input, input_end = 1) as iterated_step's cone side: step(t0, t1,
+    V_in, V_end) sets V_in, V_in_end and steps (StepDiscarded if the FMU discards it);
+    `out` holds its outputs after the step."""
+
+    OUT = ("F", "P_fe", "m_added", "F_rest", "Pdot_e", "a") + tuple(
+        f"gauge{k}.eps_{s}" for k in range(1, 5) for s in STRAINS)
+
+    def __init__(self, slave: _FmpySlave):
+        self.slave = slave
+        self.out = dict(zip(self.OUT, slave.real(*self.OUT), strict=True))
+
+    def get_state(self):
+        return self.slave.save(), dict(self.out)
+
+    def set_state(self, state) -> None:
+        self.slave.fmu.setFMUstate(state[0])
+        self.out = dict(state[1])
+
+    def step(self, t0: float, t1: float, V_in: float, V_end: float) -> dict:
+        from fmpy.fmi1 import FMICallException
+        self.slave.set_real(V_in=V_in, V_in_end=V_end)
+        try:
+            self.slave.fmu.doStep(currentCommunicationPoint=t0, communicationStepSize=t1 - t0)
+        except FMICallException as exc:
+            if exc.status != 2:                                 # fmi2Discard
+                raise
+            raise StepDiscarded(f"ConeFMU discarded the step [{t0:.6g}, {t1:.6g}] s with "
+                                f"V_in = {V_in:.6g}, V_in_end = {V_end:.6g} m/s") from None
+        self.out = dict(zip(self.OUT, self.slave.real(*self.OUT), strict=True))
+        return self.out
+
+
+class FmuBody:
+    """DropBody (plain, held inputs) as iterated_step's body: step(t0, h, F) sets F and
+    steps; V, z, acc after the step."""
+
+    def __init__(self, slave: _FmpySlave):
+        self.slave = slave
+        self.V, self.z, self.acc = slave.real("V", "z", "acc")
+
+    def get_state(self):
+        return self.slave.save(), (self.V, self.z, self.acc)
+
+    def set_state(self, state) -> None:
+        self.slave.fmu.setFMUstate(state[0])
+        self.V, self.z, self.acc = state[1]
+
+    def step(self, t0: float, h: float, F: float) -> None:
+        self.slave.set_real(F=F)
+        self.slave.fmu.doStep(currentCommunicationPoint=t0, communicationStepSize=h)
+        self.V, self.z, self.acc = self.slave.real("V", "z", "acc")
+
+
+def run_fmpy_iterated(cone_params: dict, body_params: dict, step: float, t_end: float,
+                      tol: float | None = None, fmus=None) -> tuple[CoupledRun, np.ndarray]:
+    """The coupled drop with the iterated exchange over the two FMUs in fmpy (see the module
+    docstring): cone_params, body_params as drop_parameters gives them (the cone gets
+    input_end = 1 and start_at_V = 0 here, the body the plain, held exchange), fixed steps
+    `step` [s] to t_end, residual tolerance tol relative to V0 (coupling.ITERATION_TOL by
+    default). Returns the run and the cone steps taken per communication step. A step that
+    does not converge, a discarded step or a Wagner breakdown ends the run early with the
+    reason as its status."""
+    from fmpy.fmi1 import FMICallException
+
+    from model.analysis import coupling
+    _check(step, t_end)
+    cone_fmu, body_fmu = _fmus(fmus)
+    tol = coupling.ITERATION_TOL if tol is None else tol
+    cp = dict(cone_params, input_end=1, start_at_V=0, V_in_end=cone_params["V"])
+    bp = dict(body_params, corrected=0, extrapolate=0)
+    n = _steps(step, t_end)
+    cone = FmuCone(_FmpySlave(cone_fmu, cp, "cone"))
+    body = FmuBody(_FmpySlave(body_fmu, bp, "body"))
+    rows_b, rows_c, iters, status = [], [], [], "ok"
+    V_prev, slope, g = None, -1.0, float(bp["g"])
+    try:
+        for k in range(n):
+            t0, t1 = k * step, (k + 1) * step
+            V_in = body.V
+            guess = V_in + (V_in - V_prev if V_prev is not None else g * step)
+            if cone.out["m_added"] == 0.0:
+                slope = -1.0
+            V_prev = V_in
+            try:
+                m, slope = coupling.iterated_step(cone, body, t0, t1, guess, slope,
+                                                  tol * abs(float(cp["V"])))
+            except (ArithmeticError, FMICallException) as exc:   # CouplingError, a discard
+                status = f"{type(exc).__name__} at t = {t1:.6g} s: {exc}"
+                break
+            iters.append(m)
+            rows_b.append((body.V, body.z, body.acc))
+            rows_c.append([cone.out[name] for name in CONE_NAMES])
+    finally:
+        cone.slave.close()
+        body.slave.close()
+    t = (np.arange(len(rows_b)) + 1) * step
+    return (CoupledRun.from_rows(t, rows_b, rows_c, status, "fmpy-iterated"),
+            np.asarray(iters, dtype=int))
 
 
 if __name__ == "__main__":

@@ -43,6 +43,7 @@ UNITS: Dict[str, UnitDef] = {
     "1/s": UnitDef({"s": -1}, {"Hz": 1.0}),
     "N/m": UnitDef({"kg": 1, "s": -2}),
     "N.s/m": UnitDef({"kg": 1, "s": -1}),
+    "N.s": UnitDef({"kg": 1, "m": 1, "s": -1}),         # momentum, impulse
     "J": UnitDef({"kg": 1, "m": 2, "s": -2}),
 }
 _BASE_UNIT_ATTRS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")

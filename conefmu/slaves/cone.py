@@ -9,7 +9,9 @@ Motion (parameter `motion`): "constant" (the paper: speed V), "free_drop" (a bod
 under gravity `g`, speed V at t = 0) or "input": the speed is the input V_in, read at the
 start of each communication step and continued linearly over it with the slope of the last
 two values read (held over the first step; with `start_at_V` the first step's speed is the
-parameter V instead); see model.dynamics.motion.InputSpeed.
+parameter V instead; with `input_end` it goes linearly to the input V_in_end at the step's
+end, for a master that repeats steps from saved states, and the output P_fe gives the body
+the step's impulse: docs/coupling.md §5); see model.dynamics.motion.InputSpeed.
 
 For a coupled drop (issue 17, conefmu.cosim) it also gives F_rest = F - m_added acc (the
 force less its added-mass part, acc the acceleration it was driven with) and Pdot_e, the
@@ -181,6 +183,21 @@ class ConeFMUBase(FmiSlave):
             description="F - m_interface acc: F_rest for the interface mass (connect with "
                         "m_interface and Pdot_e to DropBody's F_rest, m_added and Pdot_e)",
             slot=b0 + 7)
+        # the iterated coupling (docs/coupling.md §5), declared last for the same reason
+        out("P_fe", unit="N.s",
+            description="momentum of the water and of the shell's elastic motion, downward "
+                        "positive (docs/physics.md M34): M V_body + P_fe grows by M g t only; "
+                        "an iterating master gives the body the mean force (P_fe(t1) - "
+                        "P_fe(t0)) / h of each step", slot=b0 + 8)
+        self.input_end, self.V_in_end = 0, c.V
+        par("input_end", vtype=int, min=0, max=1,
+            description="motion = input, 1: over each communication step the speed goes "
+                        "linearly from V_in to the input V_in_end at the step's end (a master "
+                        "that repeats steps from a saved state sets both, docs/coupling.md "
+                        "§5); 0: V_in continued with the slope of the last two values")
+        self.input("V_in_end", unit="m/s", min=-1e3, max=1e3,
+                   description="speed of the body at the end of the communication step, for "
+                               "motion = input with input_end = 1 (not read otherwise)")
         self.output_values[b0] = c.V
         self._values = np.array(self.output_values)               # what _publish fills
         self._solver = None
@@ -259,7 +276,8 @@ class ConeFMUBase(FmiSlave):
             motion = self._solver.motion
             first = motion.last_input is None
             motion.extend(current_time - t0, t_new - t0,
-                          self.V if first and self.start_at_V else self.V_in)
+                          self.V if first and self.start_at_V else self.V_in,
+                          self.V_in_end if self.input_end else None)
         self._publish(self._solver.advance_to(t_new - t0))
         self._t_comm = t_new
         return True
@@ -268,7 +286,7 @@ class ConeFMUBase(FmiSlave):
         """Outputs before the first step of an input-driven motion: nothing has moved yet."""
         v = self._values
         v[:] = 0.0
-        v[self._body0:self._body0 + 8] = float(V), -float(self.z0), 0, 0, 0, 0, 0, 0
+        v[self._body0:self._body0 + 9] = float(V), -float(self.z0), 0, 0, 0, 0, 0, 0, 0
         self.publish(v)
 
     def _publish(self, snap):
@@ -284,6 +302,7 @@ class ConeFMUBase(FmiSlave):
         v[b0 + 4] = snap.F - snap.m_added * snap.acc
         v[b0 + 5] = snap.bddot @ self._momentum_op
         v[b0 + 6], v[b0 + 7] = snap.m_interface, snap.F - snap.m_interface * snap.acc
+        v[b0 + 8] = snap.P_fe
         if not np.isfinite(v).all():
             raise model.SolverError(f"non-finite outputs at t = {snap.t:.6g} s")
         self.publish(v)
