@@ -136,6 +136,12 @@ INTERFACE = ("tests/test_coupling.py::test_interface_mass_is_the_response_of_F_b
              "tests/test_fmu_motion.py::test_interface_outputs_equal_the_library_stepped_alike",
              "tests/test_drop_cosim.py::test_ratio_100_at_T_sc_over_100_within_1e_3_with_the_"
              "force_extrapolated")
+ITERATED = ("tests/test_motion.py::test_momentum_of_water_and_shell_is_the_impulse_of_the_force",
+            "tests/test_coupling.py::test_iterated_exchange_meets_1_percent_at_ratio_0_1_where_"
+            "every_explicit_one_fails",
+            "tests/test_coupling.py::test_iterated_exchange_error_falls_like_h_squared",
+            "tests/test_coupling.py::test_iterated_exchange_balances_momentum_at_every_"
+            "communication_point")
 QUICK_TESTS = ("tests/test_reference.py::test_library_reproduces_the_reference[case1]",
                "tests/test_reference.py::test_library_reproduces_the_reference[case2_V6]")
 QUICK_CASES = ("case1",)
@@ -179,10 +185,16 @@ INDEPENDENT = {
         "test_the_quasi_static_shell_is_in_equilibrium_with_its_loads",  # closed form
         "test_limits_reproduce_the_constant_speed_entry",
         "test_a_stiff_shell_deflects_like_the_quasistatic_cone",
+        "test_momentum_of_water_and_shell_is_the_impulse_of_the_force",  # quadrature of F
     },
     "tests/test_coupling.py": {
         # a finite difference of F_body (M40) through the force and the kinematics
-        "test_interface_mass_is_the_response_of_F_body_to_the_body_acceleration"},
+        "test_interface_mass_is_the_response_of_F_body_to_the_body_acceleration",
+        # the iterated exchange against the monolithic model.FreeDrop (its own integration of
+        # the body and the water together, no coupling code); not its momentum balance, which
+        # checks the scheme with its own P_fe
+        "test_iterated_exchange_meets_1_percent_at_ratio_0_1_where_every_explicit_one_fails",
+        "test_iterated_exchange_error_falls_like_h_squared"},
     "tests/test_drop_cosim.py": {
         # the monolithic model.FreeDrop against ConeFMU + DropBody in libcosim
         "test_ratio_100_at_T_sc_over_100_within_1e_3_with_the_force_extrapolated"},
@@ -423,6 +435,23 @@ MUTANTS: list[Mutant] = [
        M_INT_PY.replace("- (2 * math.pi", "- 1.05 * (2 * math.pi"), "(M41)", INTERFACE),
     _m("(M41) e.M^-1 e x 1.05 in the C output", C, EU_C, EU_C.replace("+= e[r]", "+= 1.05 * e[r]"),
        "(M41)", INTERFACE + KERNEL_MIRROR),
+    # --- (M34), (M42): the momentum P_fe and the iterated exchange
+    _m("(M34) water's momentum 2 pi f.b' x 1.05", "model/dynamics/loads.py",
+       "2.0 * math.pi * (f * bdot).sum(axis=-1)", "2.1 * math.pi * (f * bdot).sum(axis=-1)",
+       "(M34)", ITERATED),
+    _m("(M34) shell's elastic momentum x 1.05", "model/dynamics/loads.py",
+       "- (2.0 * math.pi / gamma) * (bdot @ P))", "- 1.05 * (2.0 * math.pi / gamma) * (bdot @ P))",
+       "(M34)", ITERATED),
+    _m("(M42) the body's impulse x 1.05", "model/analysis/coupling.py",
+       'body.step(t0, h, F=(out["P_fe"] - P0) / h)',
+       'body.step(t0, h, F=1.05 * (out["P_fe"] - P0) / h)', "(M42)", ITERATED),
+    _m("(M42) the cone not driven to the trial speed", "model/analysis/coupling.py",
+       "out = side.step(t0, t1, V0, V_end=W)", "out = side.step(t0, t1, V0, V_end=None)",
+       "(M42)", ITERATED),
+    _m("(M42) input slope to V_end x 1.05", MOT,
+       "slope = (self._finite_input(V_end, t1) / V0 - v) / (b - a)",
+       "slope = (self._finite_input(V_end, t1) / V0 - v) / (1.05 * (b - a))", "(M42)",
+       ITERATED),
     _m("gs P x 1.05 in the C stage right-hand sides", C,
        "Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;",
        "Fi[N + r] = -(acc + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL,

@@ -244,3 +244,25 @@ def test_minimal_host_runs_the_drop_body_and_reports_a_bad_mass(hosts, body_fmu,
     t = round(STOP / STEP) * STEP
     assert math.isclose(out["V"], 8.28 + 9.81 * t, rel_tol=1e-12)
     assert math.isclose(out["z"], -0.001 + 8.28 * t + 0.5 * 9.81 * t * t, rel_tol=1e-10)
+
+
+@pytest.mark.parametrize("delta", ["0.5", "-30"], ids=["trial-off", "trial-discarded"])
+def test_minimal_host_repeats_steps_from_saved_states(hosts, fmu, warm_cache, delta):
+    """An iterating master's pattern (docs/coupling.md §5) in a host without Python: each
+    step first tried with V_in_end + delta from fmi2GetFMUstate, restored with
+    fmi2SetFMUstate and made again; the first step crosses first contact (z0 = 1 mm at
+    12 m/s: 83 us). A trial of -30 m/s makes the contact line recede: ConeFMU discards it,
+    the host restores and goes on. Every output equals the run without trials to the last
+    digit printed (%.17g), and the host exits 0."""
+    args = [fmu[1], STOP, STEP, "--quiet", "motion=input", "input_end=1", "V_in=12",
+            "V_in_end=12", "z0=1e-3"]
+    plain = harness.run_host(hosts[0]["fmi_host"], args, warm_cache, hosts[1])
+    tried = harness.run_host(hosts[0]["fmi_host"], args + ["--retry", f"V_in_end={delta}"],
+                             warm_cache, hosts[1])
+    for r in (plain, tried):
+        assert r.returncode == 0, r.describe()
+    trials = [line for line in tried.stdout.splitlines() if line.startswith("TRIAL ")]
+    assert len(trials) == round(STOP / STEP), tried.stdout[-2000:]
+    discarded = sum(line.endswith(" Discard") for line in trials)
+    assert (discarded > 0) == (delta == "-30"), trials
+    assert tried.outputs == plain.outputs and plain.outputs["cone0"]["a"] > 0

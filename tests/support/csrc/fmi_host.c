@@ -16,6 +16,10 @@
  *   --free-fatal      free an instance even after fmi2Fatal (not allowed by the standard)
  *   --finalize        call the library's finalizePythonInterpreter() before returning
  *   --no-dlclose      do not dlclose the library
+ *   --retry VAR=DELTA each step is first tried with the Real VAR + DELTA from a state saved
+ *                     by fmi2GetFMUstate, then restored (fmi2SetFMUstate, VAR set back) and
+ *                     made with VAR as it was: an iterating master's pattern; the outputs
+ *                     must be those of a run without --retry
  * Output (stdout, line buffered): the FMU's log as "LOG <instance> <status> <category>:
  * <message>", "FAIL <instance> <function> <status>" for each failed call, then per instance
  * "OUT <instance> <name> <value>" for every Real and Integer output, "DONE <instance> <t>".
@@ -73,6 +77,9 @@ typedef struct {
                              const fmi2Boolean*);
     fmi2Status (*setString)(fmi2Component, const fmi2ValueReference*, size_t, const fmi2String*);
     fmi2Status (*getRealStatus)(fmi2Component, fmi2StatusKind, fmi2Real*);
+    fmi2Status (*getFMUstate)(fmi2Component, void**);
+    fmi2Status (*setFMUstate)(fmi2Component, void*);
+    fmi2Status (*freeFMUstate)(fmi2Component, void**);
 } Fmi2Api;
 
 static const char* status_name(int s)
@@ -84,6 +91,7 @@ static const char* status_name(int s)
 /* ---- options ---- */
 static int opt_quiet = 0, opt_logging = 1, opt_free = 1, opt_free_fatal = 0;
 static int opt_finalize = 0, opt_dlclose = 1;
+static const char* opt_retry = NULL;      /* VAR=DELTA */
 
 /* ---- the model description, parsed just enough ---- */
 typedef enum { T_REAL, T_INTEGER, T_BOOLEAN, T_STRING, T_OTHER } VarType;
@@ -289,10 +297,39 @@ static void start(Instance* in, int index)
     check(in, "fmi2ExitInitializationMode", api.exitInitializationMode(in->c));
 }
 
+/* The trial of --retry: VAR + DELTA from a saved state, then the state and VAR restored. */
+static int retry(Instance* in, double t)
+{
+    const char* eq = strchr(opt_retry, '=');
+    char name[256];
+    size_t n = (size_t)(eq - opt_retry) < sizeof name - 1 ? (size_t)(eq - opt_retry)
+                                                          : sizeof name - 1;
+    memcpy(name, opt_retry, n);
+    name[n] = '\0';
+    const Var* v = find_var(name);
+    if (!v || v->type != T_REAL) {
+        fprintf(stderr, "fmi_host: --retry: no Real variable named %s\n", name);
+        exit(1);
+    }
+    double x, trial;
+    void* saved = NULL;
+    if (check(in, "fmi2GetReal", api.getReal(in->c, &v->vr, 1, &x))) return 1;
+    if (check(in, "fmi2GetFMUstate", api.getFMUstate(in->c, &saved))) return 1;
+    trial = x + strtod(eq + 1, NULL);
+    if (check(in, "fmi2SetReal", api.setReal(in->c, &v->vr, 1, &trial))) return 1;
+    fmi2Status s = api.doStep(in->c, t, step_size, 1);
+    printf("TRIAL %s t=%.17g %s\n", in->name, t, status_name(s));
+    if (s > fmi2Discard && check(in, "fmi2DoStep (trial)", s)) return 1;
+    if (check(in, "fmi2SetFMUstate", api.setFMUstate(in->c, saved))) return 1;
+    if (check(in, "fmi2FreeFMUstate", api.freeFMUstate(in->c, &saved))) return 1;
+    return check(in, "fmi2SetReal", api.setReal(in->c, &v->vr, 1, &x));
+}
+
 static void step(Instance* in, long k)
 {
     if (!in->alive) return;
     double t = k * step_size;
+    if (opt_retry && retry(in, t)) return;
     fmi2Status s = api.doStep(in->c, t, step_size, 1);
     if (check(in, "fmi2DoStep", s)) {
         double last = NAN;
@@ -384,7 +421,7 @@ int main(int argc, char** argv)
     if (argc < 4) {
         fprintf(stderr, "usage: %s FMU_DIR STOP STEP [-n N] [--threads main|worker|each] "
                         "[--no-logging] [--quiet] [--no-free] [--free-fatal] [--finalize] "
-                        "[--no-dlclose] [[K:]name=value ...]\n", argv[0]);
+                        "[--no-dlclose] [--retry VAR=DELTA] [[K:]name=value ...]\n", argv[0]);
         return 1;
     }
     char dir[PATH_MAX];
@@ -411,6 +448,8 @@ int main(int argc, char** argv)
         else if (!strcmp(a, "--free-fatal")) opt_free_fatal = 1;
         else if (!strcmp(a, "--finalize")) opt_finalize = 1;
         else if (!strcmp(a, "--no-dlclose")) opt_dlclose = 0;
+        else if (!strcmp(a, "--retry") && i + 1 < argc && strchr(argv[i + 1], '='))
+            opt_retry = argv[++i];
         else if (strchr(a, '=')) overrides[n_overrides++] = argv[i];
         else {
             fprintf(stderr, "fmi_host: unknown option %s\n", a);
@@ -442,6 +481,9 @@ int main(int argc, char** argv)
     api.setBoolean = symbol(lib, "fmi2SetBoolean", 1);
     api.setString = symbol(lib, "fmi2SetString", 1);
     api.getRealStatus = symbol(lib, "fmi2GetRealStatus", 0);
+    api.getFMUstate = symbol(lib, "fmi2GetFMUstate", opt_retry != NULL);
+    api.setFMUstate = symbol(lib, "fmi2SetFMUstate", opt_retry != NULL);
+    api.freeFMUstate = symbol(lib, "fmi2FreeFMUstate", opt_retry != NULL);
 
     Instance* ins = calloc((size_t)n, sizeof(Instance));
     if (!strcmp(threads, "main")) {
