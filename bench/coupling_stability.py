@@ -17,7 +17,10 @@ of the same cone (model.analysis.coupling.reference_drop):
 * schemes: (a) plain, M V' = M g - F, F held; (b) corrected, (M + m_added) V' = M g - F_rest,
   inputs held (RigidBody extrapolate=0); (b2) the same with F_rest and m_added extrapolated
   linearly (extrapolate=1); for the elastic cone also (d) plain with F_body = F + dP_e/dt
-  (docs/physics.md (M40)), the force a rigid body of the whole mass needs;
+  (docs/physics.md (M40)), the force a rigid body of the whole mass needs; (e) iterated:
+  each step repeated from saved states until body and cone agree on the speed at its end
+  (model.analysis.coupling.iterated_step, docs/coupling.md §5; a cell also records the
+  mean number of cone steps per communication step);
 * the libcosim backend (--backend libcosim, or auto when conefmu.cosim and libcosimpy
   import; not in auto --quick): the elastic cone as ConeFMU (N = 20) + DropBody in
   libcosim (conefmu.cosim.run_libcosim_many, one child process per mass ratio), (a) plain
@@ -80,14 +83,18 @@ SCHEMES = {"plain": ("plain", 0, "F", "m_added"),
            # F_body extrapolated linearly; the interface mass (M41) with F_body
            "plain_F_body_linear": ("plain", 1, "F_body", "m_added"),
            "interface_held": ("corrected", 0, "F_body", "m_interface"),
-           "interface_linear": ("corrected", 1, "F_body", "m_interface")}
-SCHEMES_OF = {"rigid": ("plain", "corrected_held", "corrected_linear"),
+           "interface_linear": ("corrected", 1, "F_body", "m_interface"),
+           # each step repeated from saved states until body and cone agree (§5)
+           "iterated": ("iterated", 0, "F", "m_added")}
+SCHEMES_OF = {"rigid": ("plain", "corrected_held", "corrected_linear", "iterated"),
               "elastic": ("plain", "corrected_held", "corrected_linear", "plain_F_body",
-                          "plain_F_body_linear", "interface_held", "interface_linear"),
+                          "plain_F_body_linear", "interface_held", "interface_linear",
+                          "iterated"),
               "libcosim": ("plain", "corrected", "ecco", "plain_linear", "interface",
                            "interface_linear")}
 # the corrected variants the headline keys choose from (the best of them)
-CORRECTED = ("corrected_held", "corrected_linear", "interface_held", "interface_linear")
+CORRECTED = ("corrected_held", "corrected_linear", "interface_held", "interface_linear",
+             "iterated")
 # the libcosim backend (the elastic cone as ConeFMU + DropBody): name -> (scheme, algorithm,
 # DropBody's extrapolate). DropBody reads Pdot_e besides F: its plain exchange is the python
 # "plain_F_body", its corrected one (M + m_added) V' = M g - (F_rest + Pdot_e) the python
@@ -261,6 +268,8 @@ def study(cone_model: str, backend, ratios, divs, schemes) -> dict:
                 err = cp.compare(run, ref)
                 cells[(s, ratio, div)] = {"class": cp.classify(run, err, TOL), **err,
                                           "reason": run.reason, "cpu": cpu}
+                if run.iterations is not None and not run.diverged:
+                    cells[(s, ratio, div)]["iterations"] = float(run.iterations.mean())
                 e = cells[(s, ratio, div)]
                 print(f"{cone_model:8s} {s:17s} M/m_a(R) = {ratio:6g}  h = T_sc/{div:<5d} "
                       f"{e['class']:10s} e_V {e['e_V']:.2e}  e_F {e['e_F']:.2e}  "
@@ -286,7 +295,7 @@ def min_stable_ratio(cells, scheme, ratios, div):
 # cpu: a python run's CPU time [s]; for a libcosim cell the wall time per run of its batch
 # (the child's CPU is not the bench's)
 CELL_FIELDS = ("class", "e_V", "e_F", "e_F_all", "reason", "cpu", "steps", "h_min_T_sc",
-               "h_max_T_sc", "agree_V", "agree_F", "python_class")
+               "h_max_T_sc", "agree_V", "agree_F", "python_class", "iterations")
 
 
 def load_cells(path: Path) -> dict:
@@ -385,7 +394,9 @@ def python_summary(cells, ratios, schemes) -> dict:
         c = cells.get((name, 0.1, 100), {})
         s[f"{name}_error_at_ratio_0.1"] = {"e_V": finite(c.get("e_V")),
                                            "e_F": finite(c.get("e_F")),
-                                           "class": c.get("class")}
+                                           "class": c.get("class"),
+                                           **({"iterations": c["iterations"]}
+                                              if "iterations" in c else {})}
     c100 = {name: cells.get((name, 100.0, 100), {}) for name in schemes}
     s["error_at_ratio_100"] = {k: {"e_V": finite(v.get("e_V")), "e_F": finite(v.get("e_F"))}
                                for k, v in c100.items()}
@@ -504,9 +515,10 @@ def main(argv=None) -> int:
             else errs[0])
         if "rigid" in summary and summary["headline_cone"] != "rigid":
             r = summary["rigid"]
-            summary["rigid_min_mass_ratio_stable_plain"] = r["min_mass_ratio_stable_plain"]
+            # (absent when --schemes left the scheme out)
+            summary["rigid_min_mass_ratio_stable_plain"] = r.get("min_mass_ratio_stable_plain")
             summary["rigid_corrected_linear_error_at_ratio_0.1"] = \
-                r["corrected_linear_error_at_ratio_0.1"]
+                r.get("corrected_linear_error_at_ratio_0.1")
     if "libcosim" in summary:
         lib = summary["libcosim"]
         for n in SCHEMES_OF["libcosim"]:
