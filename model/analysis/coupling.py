@@ -279,7 +279,9 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
         raise ValueError(f"t_end = {t_end!r} s must be a whole number of steps of {step!r} s")
     side = ElasticCone(cone, n_modes, z0, rtol) if cone_model == "elastic" else \
         RigidCone(cone, z0)
-    body = RigidBody(mass, g=g, V0=cone.V, z0=-z0, extrapolate=extrapolate)
+    # the iterated body holds the step's mean force (its impulse), whatever `extrapolate`
+    body = RigidBody(mass, g=g, V0=cone.V, z0=-z0,
+                     extrapolate=0 if scheme == "iterated" else extrapolate)
     t = np.arange(n + 1) * step
     V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     V[0], z[0], F[0] = body.V, body.z, 0.0
@@ -289,7 +291,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     bound = speed_bound(cone, mass, cone_model)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
-                mass_factor=mass_factor, added_mass=added_mass)
+                mass_factor=mass_factor, added_mass=added_mass, tol=tol / abs(cone.V))
     def stopped(reason: str) -> Coupled:
         return Coupled(t, V, z, F, DIVERGED, reason, opts, iterations)
 
