@@ -331,16 +331,19 @@ class Solver:
     def _truncate(self, step, t_end):
         """The part of `step` up to t = t_end (the end of the input speed given so far): its
         dense output restricted to [a0, a*] with t(a*) = t_end, and the stepper restarted at
-        a* (the speed goes on from there with the next input)."""
-        lo, hi = step.a0, step.a1                   # t(a0) <= t_end < t(a1): bisection
-        while hi - lo > 4 * np.finfo(float).eps * hi:
-            a = 0.5 * (lo + hi)
-            if float(self.system.time(np.array([a]), step.y_many([a]))[0]) > t_end:
-                hi = a
-            else:
-                lo = a
-        a_star = hi
-        y_star = step.y_many([a_star])[0]
+        a* (the speed goes on from there with the next input). a* is the output's root of
+        (3.20) in the step (`_wetted_radius`), then the first float at or above it with
+        t(a*) >= t_end, so that the step covers t_end and the next output there takes no
+        further step."""
+        time = self.system.time
+        a_star, Y = self._wetted_radius(t_end, step, self.t_step_end - t_end,
+                                        step.end.t - t_end)
+        for _ in range(64):
+            if float(time(np.array([a_star]), Y)[0]) >= t_end or a_star >= step.a1:
+                break
+            a_star = min(math.nextafter(a_star, math.inf), step.a1)
+            Y = step.y_many([a_star])
+        y_star = Y[0]
         sigma = (a_star - step.a0) / (step.a1 - step.a0)
         coef = step.coef * (sigma ** np.arange(len(step.coef)))[:, None]
         end = self.system.point(a_star, y_star)

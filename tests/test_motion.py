@@ -526,3 +526,26 @@ def test_the_quasi_static_shell_is_in_equilibrium_with_its_loads(motion):
     b_own = np.linalg.solve(K, load.T).T
     b = res.b[wet] / cone.w_scale
     assert _rel(b, b_own) < 1e-12, _rel(b, b_own)
+
+
+def test_pieces_grown_one_at_a_time_equal_pieces_given_at_once():
+    """An input speed's pieces grow by one per communication step into doubling buffers
+    (Pieces.append): across several regrowths they give v, v', v'' and Z of the same pieces
+    given at once (Z by its own sum of the cubics' integrals), bit for bit."""
+    from model.dynamics.motion import Pieces
+    rng = np.random.default_rng(7)
+    n = 150
+    breaks = np.concatenate([[0.0], np.cumsum(rng.uniform(0.01, 0.1, n))])
+    coef = rng.normal(size=(n, 4))
+    grown = Pieces([0.0], np.zeros((0, 4)), extrapolate=True)
+    for i in range(n):
+        grown.append(breaks[i + 1], coef[i])
+    whole = Pieces(list(breaks), coef)
+    t = np.sort(rng.uniform(0.0, breaks[-1], 500))
+    for x, y in zip(grown.values(t), whole.values(t), strict=True):
+        np.testing.assert_array_equal(x, y)
+    h = np.diff(breaks)
+    Z = np.concatenate([[0.0], np.cumsum(coef[:, 0] * h + coef[:, 1] * h**2 / 2
+                                         + coef[:, 2] * h**3 / 3 + coef[:, 3] * h**4 / 4)])
+    np.testing.assert_allclose(grown.values(breaks[1:])[3], Z[1:], rtol=1e-12)
+    assert grown.coef.shape == (n, 4) and len(grown.breaks) == n + 1

@@ -517,3 +517,23 @@ def test_restoring_a_state_from_before_contact_after_passing_contact():
     plain, retried = run(False), run(True)
     assert np.abs(plain).max() > 1e3
     np.testing.assert_array_equal(retried, plain)
+
+
+def test_an_input_interval_ends_its_last_step_on_the_communication_point():
+    """With an input speed the step that crosses the end of the speed given so far is cut
+    there (Solver._truncate, the root of (3.20) in the step): its end is at or just past
+    t_end (within 4 ulp), never before it (the next output at t_end would then take one more
+    step, a sliver of a few ulp: measured once in these 40 intervals when the root is not
+    moved up to t(a*) >= t_end). Compared with the plain time of the cut step's end point,
+    t(a) by (3.20)."""
+    cone = Cone()
+    h = 1e-4
+    s = Solver(cone, 20, motion=InputSpeed())
+    for k in range(40):
+        s.motion.extend(k * h, (k + 1) * h, cone.V * (1 - 0.002 * k))
+        s.advance_to((k + 1) * h)
+        t_end = (k + 1) * h / cone.T_sc
+        t_cut = float(s.system.time(np.array([s.step.a1]), s.step.y1[None])[0])
+        assert t_end <= t_cut <= t_end * (1 + 8 * np.finfo(float).eps), (k, t_cut - t_end)
+        assert s.t_step_end == t_cut
+        assert s.step.a1 - s.step.a0 > 1e-6 * s.step.a1, (k, s.step.a0, s.step.a1)

@@ -196,6 +196,25 @@ class Pieces:
         self.coef = np.asarray(self.coef, dtype=float).reshape(-1, 4)
         self._refresh()
 
+    # An input speed gains a piece every communication step, for the whole run: the pieces
+    # live in buffers that double when full (coef a view of the first rows; the breaks and
+    # Z at the breaks also as arrays for the searches), so that a step costs the same after
+    # 40 000 steps as after 40 (a copy of every piece per step made a run quadratic:
+    # 560 -> 1070 us per step from 2 000 to 6 000 steps, case 1, N = 12).
+    def _buffers(self):
+        n = len(self.breaks)
+        cap = max(16, 2 * n)
+        self._coef_buf = np.empty((cap, 4))
+        self._coef_buf[:n - 1] = self.coef
+        self._b_buf, self._Z_buf = np.empty(cap), np.empty(cap)
+        self._b_buf[:n], self._Z_buf[:n] = self.breaks, self.Z_breaks
+        self.coef = self._coef_buf[:n - 1]
+
+    def _arrays(self):
+        """The breaks and Z at the breaks as arrays (views of the buffers)."""
+        n = len(self.breaks)
+        return self._b_buf[:n], self._Z_buf[:n]
+
     def _refresh(self):
         """Z at the breaks (exact integrals of the cubics); the first break is Z = 0 at t = 0
         if the pieces start before 0 (the integral is shifted so that Z(0) = 0)."""
@@ -205,6 +224,7 @@ class Pieces:
             z.append(z[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3 + c[3] * h**4 / 4)
         self.Z_breaks = z
         self._Z0 = 0.0
+        self._buffers()
         if len(self.coef) and self.breaks[0] < 0.0 <= self.breaks[-1]:
             self._Z0 = self._integral(0.0)
 
@@ -242,11 +262,16 @@ class Pieces:
             raise MotionError(f"a piece must end after t = {self.breaks[-1]!r}")
         h = t_end - self.breaks[-1]
         c = np.asarray(c, dtype=float)
-        self.coef = np.vstack([self.coef, c[None]])
+        Z = self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3 + c[3] * h**4 / 4
+        n = len(self.breaks)
+        if n >= len(self._b_buf):
+            self._buffers()
+        self._coef_buf[n - 1] = c
+        self._b_buf[n], self._Z_buf[n] = float(t_end), Z
         self.breaks.append(float(t_end))
+        self.Z_breaks.append(Z)
+        self.coef = self._coef_buf[:n]
         self.version += 1
-        self.Z_breaks.append(self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3
-                             + c[3] * h**4 / 4)
 
     def assign(self, breaks, coef) -> None:
         """Replace the pieces in place (a restored state): every holder of this object (the
@@ -275,19 +300,20 @@ class Pieces:
     def index(self, t):
         t = np.asarray(t, dtype=float)
         self.ensure(float(np.max(t)) if t.size else 0.0)
-        b = np.asarray(self.breaks)
+        b = self._arrays()[0]
         return np.clip(np.searchsorted(b, t, side="right") - 1, 0, len(b) - 2)
 
     def values(self, t):
         """v, v', v'' and Z at the times t (arrays of t's shape)."""
         t = np.asarray(t, dtype=float)
         i = self.index(t)
-        s = t - np.asarray(self.breaks)[i]
+        b, Z_b = self._arrays()
+        s = t - b[i]
         c0, c1, c2, c3 = self.coef[i].T
         v = c0 + s * (c1 + s * (c2 + s * c3))
         vd = c1 + s * (2 * c2 + s * 3 * c3)
         vdd = 2 * c2 + 6 * c3 * s
-        Z = np.asarray(self.Z_breaks)[i] + s * (c0 + s * (c1 / 2 + s * (c2 / 3 + s * c3 / 4)))
+        Z = Z_b[i] + s * (c0 + s * (c1 / 2 + s * (c2 / 3 + s * c3 / 4)))
         return v, vd, vdd, Z - self._Z0
 
     def _integral(self, t):

@@ -22,6 +22,7 @@ With motion (docs/physics.md (M26)-(M30)):
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -185,7 +186,11 @@ class PrescribedPenetration(Penetration):
     def _modal_all(self, t):
         t = np.asarray(t, dtype=float).reshape(-1)
         self._reach(float(t.max()) if t.size else self.t_star)
-        seg = np.clip(np.searchsorted(self.seg_t, t, side="right") - 1, 0, len(self.seg_t) - 1)
+        # bisect on the list: one segment per input interval, a whole run's worth of them
+        # (np.searchsorted would copy the list into an array at every call)
+        last = len(self.seg_t) - 1
+        seg = np.array([min(max(bisect.bisect_right(self.seg_t, x) - 1, 0), last)
+                        for x in t.tolist()], dtype=int)
         N = len(self.Omega)
         C, Cdot, Cddot = (np.empty((len(t), N)) for _ in range(3))
         for j in np.unique(seg):
