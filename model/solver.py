@@ -346,8 +346,7 @@ class Solver:
         y_star = Y[0]
         sigma = (a_star - step.a0) / (step.a1 - step.a0)
         coef = step.coef * (sigma ** np.arange(len(step.coef)))[:, None]
-        end = self.system.point(a_star, y_star)
-        self.stepper.restart(a_star, y_star, end)
+        end = self.stepper.restart(a_star, y_star)    # the Point there, in C with the kernel
         return Step(step.a0, a_star, step.y0, y_star, coef=coef, end=end)
 
     def _diagnose(self, exc):

@@ -166,6 +166,25 @@ def test_end_point_slope_and_jacobian_parts_equal_the_numpy_ones(name):
         assert np.abs(x - ref).max() <= 1e-11 * max(np.abs(ref).max(), 1e-300), label
 
 
+@pytest.mark.parametrize("name", list(MOTIONS))
+def test_a_point_anywhere_in_c_equals_the_numpy_one(name):
+    """CompiledBackend.point, the Point where an input's interval cuts a step short
+    (Solver._truncate through RadauIIA.restart): the kernel's tables at that a alone, then
+    the end point's C; against ImpactSystem.point and jacobian_parts at a mid-step a."""
+    solver = _mid_run(name)
+    system, st = solver.system, solver.stepper
+    a = float(st.a + 0.37 * st.h)
+    y = _perturbed(st.y, 1e-3, 2)
+    c, n = st.backend.point(a, y), system.point(a, y)
+    for label in ("t", "num", "den", "slope"):
+        x, ref = np.asarray(getattr(c, label)), np.asarray(getattr(n, label))
+        assert np.abs(x - ref).max() <= 1e-12 * max(np.abs(ref).max(), 1e-300), label
+    for label, x, ref in zip(("adot", "G^-1", "u", "g", "w"), c.parts,
+                             system.jacobian_parts(a, y), strict=True):
+        x, ref = np.asarray(x), np.asarray(ref)
+        assert np.abs(x - ref).max() <= 1e-11 * max(np.abs(ref).max(), 1e-300), label
+
+
 # ----------------------------------------------------------------------- whole runs
 def _run(name, rtol, t_frac=2.5):
     cone, make = MOTIONS[name]

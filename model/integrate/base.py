@@ -83,9 +83,10 @@ class Stepper:
     def step(self) -> "Step":
         raise NotImplementedError
 
-    def restart(self, a, y, end) -> None:
-        """Go on from (a, y) (`end` the system's Point there) with no memory of the steps
-        before: where the right-hand side changes (an input speed's next interval)."""
+    def restart(self, a, y, end=None):
+        """Go on from (a, y) (`end` the system's Point there, made by the stepper if None)
+        with no memory of the steps before: where the right-hand side changes (an input
+        speed's next interval). Returns the Point it goes on from."""
         raise NotImplementedError(f"{type(self).__name__} cannot restart in the middle of the "
                                   "run (an input speed needs a Radau IIA or scipy method)")
 

@@ -113,6 +113,9 @@ class NumpyBackend:
     def end_point(self, a, y):
         return self.sys.point(a, y)
 
+    def point(self, a, y):
+        return self.sys.point(a, y)
+
     def factor(self, J, h):
         k, eye = self.k, np.eye(len(J))
         return [_lu_factor(k["mu_real"] / h * eye - J)] + \
@@ -218,7 +221,17 @@ class CompiledBackend:
         in parts; elsewhere (the start of the run) the system's own."""
         if self._stages is None or self._stage_end != a:
             return self.sys.point(a, y)
-        st, N = self._stages, self.hydro.N
+        return self._point(self._stages, a, y)
+
+    def point(self, a, y):
+        """The system's Point at any (a, y) (the end of a step cut short: Solver._truncate)
+        in C, from the kernel's tables at a alone; ImpactSystem.point's values to rounding
+        (tests/test_kernel_motion.py)."""
+        return self._point(kernel.stage_tables(self.hydro, self.gamma, np.array([a]),
+                                               self.motion), a, y)
+
+    def _point(self, st, a, y):
+        N = self.hydro.N
         num, den, slope, parts = kernel.end_point(st, self.hydro, self.gamma, y, self.motion)
         if self.motion is None:
             t = float(wagner_time(a, y[:N], st.view("Q")[-1])) + self.sys.t0
@@ -330,10 +343,13 @@ class RadauIIA(Stepper):
             self.J = self.LU = None
             self.backend_name = self.backend.name
 
-    def restart(self, a, y, end) -> None:
+    def restart(self, a, y, end=None):
+        if end is None:
+            end = self.backend.point(a, y)
         self.a, self.y, self.end = a, np.array(y, dtype=float), end
         self.f = end.slope
         self.J = self.LU = self.Z_prev = None
+        return end
 
     def _attempt(self, h, extrapolate):
         return self.backend.attempt(self, h, extrapolate)
