@@ -190,6 +190,7 @@ class Solver:
         self.t_step_start = self.t_step_end = 0.0    # dimensionless times of the last step
         self.penetration = None
         self._eu1 = None                     # e.M^-1 e at a = 1 (M41), made when first asked
+        self._stepper_template = None        # a fresh stepper, what set_state_data checks against
         self._start()
         self.status = "running"
         self.message = ""
@@ -678,14 +679,21 @@ class Solver:
             m = self.motion
             contact = not self.closed_form and m.t_contact is not None \
                 and m.v_contact is not None
-            stepper = None
+            stepper = stepper_state = None
             if d["stepper"] is not None:
                 if not contact:
                     raise ValueError("solver state: a stepper before first contact")
-                stepper = make_stepper(self.method, self.system,
-                                       self.system.initial_state(m.t_contact, m.v_contact),
-                                       **self._options)
-                stepper.set_state(stepper_from_data(stepper, d["stepper"]))
+                # checked against a fresh stepper of this solver, made once; the stepper this
+                # solver has, if any, takes the state (an iterating master restores every
+                # step: making a stepper anew cost ~1 ms of a 0.35 ms step)
+                if self._stepper_template is None:
+                    self._stepper_template = make_stepper(
+                        self.method, self.system,
+                        self.system.initial_state(m.t_contact, m.v_contact), **self._options)
+                stepper_state = stepper_from_data(self._stepper_template, d["stepper"])
+                stepper = self.stepper or make_stepper(
+                    self.method, self.system,
+                    self.system.initial_state(m.t_contact, m.v_contact), **self._options)
             elif contact:
                 raise ValueError("solver state: no stepper after first contact")
             penetration_stage = None if pen is None else penetration(
@@ -695,6 +703,8 @@ class Solver:
             if before:
                 self.motion.set_state(before)
             raise
+        if stepper is not None:
+            stepper.set_state(stepper_state)
         self.stepper, self.step, self.penetration = stepper, step, penetration_stage
         self.t_step_start, self.t_step_end, self.t_star = start, end, t_star
         self.status, self.message = status, message

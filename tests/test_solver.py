@@ -537,3 +537,32 @@ def test_an_input_interval_ends_its_last_step_on_the_communication_point():
         assert t_end <= t_cut <= t_end * (1 + 8 * np.finfo(float).eps), (k, t_cut - t_end)
         assert s.t_step_end == t_cut
         assert s.step.a1 - s.step.a0 > 1e-6 * s.step.a1, (k, s.step.a0, s.step.a1)
+
+
+def test_state_data_restored_in_place_continues_as_in_a_fresh_solver():
+    """Solver.set_state_data gives the state to the stepper the solver already has (an
+    iterating master restores every step; a new stepper cost ~1 ms): what it gained since
+    the state was saved (its Jacobian, factorisations, flags) must not leak into the steps
+    after. The run from the restored state, in place after 30 more steps and in a fresh
+    solver, equals the run that was never interrupted, bit for bit, through t*."""
+    cone = Cone.case1()
+    h = cone.T_sc / 100
+
+    def advance(s, k0, k1):
+        out = []
+        for k in range(k0, k1):
+            s.motion.extend(k * h, (k + 1) * h, cone.V * (1 - 0.002 * k))
+            out.append(s.advance_to((k + 1) * h).F)
+        return np.array(out)
+
+    s = Solver(cone, 12, motion=InputSpeed(), z0=1e-3)
+    advance(s, 0, 60)
+    saved = s.get_state_data()
+    plain = advance(s, 60, 130)                   # through t* (about step 95)
+    s.set_state_data(saved)
+    in_place = advance(s, 60, 130)
+    fresh = Solver(cone, 12, motion=InputSpeed(), z0=1e-3)
+    fresh.set_state_data(saved)
+    np.testing.assert_array_equal(in_place, plain)
+    np.testing.assert_array_equal(advance(fresh, 60, 130), plain)
+    assert s.t_star is not None

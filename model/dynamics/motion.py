@@ -215,14 +215,21 @@ class Pieces:
         n = len(self.breaks)
         return self._b_buf[:n], self._Z_buf[:n]
 
+    @staticmethod
+    def _piece_integral(c0, c1, c2, c3, h):
+        """int_0^h of a piece: the same IEEE operations on floats (append) and on arrays
+        (_refresh, all pieces at once), so a restored run's Z is the grown one's bit for bit."""
+        h2 = h * h
+        return c0 * h + c1 * h2 / 2 + c2 * (h2 * h) / 3 + c3 * (h2 * h2) / 4
+
     def _refresh(self):
         """Z at the breaks (exact integrals of the cubics); the first break is Z = 0 at t = 0
         if the pieces start before 0 (the integral is shifted so that Z(0) = 0)."""
-        z = [0.0]
-        for i, c in enumerate(self.coef):
-            h = self.breaks[i + 1] - self.breaks[i]
-            z.append(z[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3 + c[3] * h**4 / 4)
-        self.Z_breaks = z
+        b = np.asarray(self.breaks, dtype=float)
+        c = self.coef
+        inc = self._piece_integral(c[:, 0], c[:, 1], c[:, 2], c[:, 3], b[1:] - b[:-1])
+        # np.cumsum adds in sequence, as append does one piece at a time
+        self.Z_breaks = [0.0] + np.cumsum(inc).tolist()
         self._Z0 = 0.0
         self._buffers()
         if len(self.coef) and self.breaks[0] < 0.0 <= self.breaks[-1]:
@@ -262,7 +269,8 @@ class Pieces:
             raise MotionError(f"a piece must end after t = {self.breaks[-1]!r}")
         h = t_end - self.breaks[-1]
         c = np.asarray(c, dtype=float)
-        Z = self.Z_breaks[-1] + c[0] * h + c[1] * h**2 / 2 + c[2] * h**3 / 3 + c[3] * h**4 / 4
+        Z = self.Z_breaks[-1] + self._piece_integral(float(c[0]), float(c[1]), float(c[2]),
+                                                     float(c[3]), h)
         n = len(self.breaks)
         if n >= len(self._b_buf):
             self._buffers()
@@ -387,8 +395,8 @@ class BoundMotion:
         breaks = d["breaks"]
         if not (isinstance(breaks, list) and breaks and breaks[0] == 0.0):
             raise ValueError("motion state: breaks must be a list of times starting at 0")
-        breaks = [statedata.real("motion state breaks", t, 0.0) for t in breaks]
-        if any(b <= a for a, b in zip(breaks, breaks[1:], strict=False)):
+        breaks = statedata.reals("motion state breaks", breaks, 0.0)
+        if not (np.diff(np.array(breaks, dtype=float)) > 0).all():
             raise ValueError("motion state: breaks must increase strictly")
         coef = statedata.array("motion state coef", d["coef"], (len(breaks) - 1, 4))
         last = d["last_input"]
