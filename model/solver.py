@@ -592,7 +592,8 @@ class Solver:
                 "motion": self.motion.get_state(),
                 "step": copy.deepcopy(self.step),
                 "t_step_start": self.t_step_start, "t_step_end": self.t_step_end,
-                "t_star": self.t_star, "penetration": copy.deepcopy(self.penetration),
+                "t_star": self.t_star,
+                "penetration": None if self.penetration is None else self.penetration.snapshot(),
                 "status": self.status, "message": self.message}
 
     def set_state(self, state: dict) -> None:
@@ -605,7 +606,8 @@ class Solver:
         self.step = copy.deepcopy(state["step"])
         self.t_step_end, self.t_star = state["t_step_end"], state["t_star"]
         self.t_step_start = state["t_step_start"]
-        self.penetration = copy.deepcopy(state["penetration"])
+        self.penetration = None if state["penetration"] is None else \
+            state["penetration"].snapshot()
         if getattr(self.penetration, "pieces", None) is not None:
             self.penetration.pieces = self.motion.pieces      # one speed, shared again
         self.status, self.message = state["status"], state["message"]
@@ -672,6 +674,19 @@ class Solver:
                                  "t_star")
         if self.closed_form and (d["stepper"] is not None or step is not None or pen):
             raise ValueError("solver state: steps or a stepper for a closed-form model")
+        # the penetration stage this solver has goes on if it started from the same end of
+        # the impact stage, with what it built from the pieces the state shares with it
+        # (rebuilding an input run's segments cost ~65 us each at the next step)
+        keep = None
+        if pen is not None and self.penetration is not None and \
+                self.penetration.inputs["t_star"] == pen["t_star"] and \
+                all(np.array_equal(self.penetration.inputs[k], pen[k])
+                    for k in ("b_star", "bdot_star", "v_star", "z_star")):
+            keep = self.penetration.snapshot()
+            shared = self.motion.pieces.first_difference(motion["breaks"], motion["coef"]) \
+                if motion else len(self.motion.pieces.coef) if self.motion.pieces else 0
+            if not keep.keep_segments(shared):
+                keep = None
         before = self.motion.get_state()
         try:
             if motion:
@@ -696,7 +711,7 @@ class Solver:
                     self.system.initial_state(m.t_contact, m.v_contact), **self._options)
             elif contact:
                 raise ValueError("solver state: no stepper after first contact")
-            penetration_stage = None if pen is None else penetration(
+            penetration_stage = keep if keep is not None or pen is None else penetration(
                 self.tables, self.alpha, self.gamma, self.delta, pen["t_star"], pen["b_star"],
                 pen["bdot_star"], pen["v_star"], pen["z_star"], self.system.motion)
         except BaseException:

@@ -566,3 +566,35 @@ def test_state_data_restored_in_place_continues_as_in_a_fresh_solver():
     np.testing.assert_array_equal(in_place, plain)
     np.testing.assert_array_equal(advance(fresh, 60, 130), plain)
     assert s.t_star is not None
+    def fresh_state_at(k):
+        other = Solver(cone, 12, motion=InputSpeed(), z0=1e-3)
+        advance(other, 0, k)
+        return other.get_state_data()
+
+    # after t*: the penetration stage the solver has goes on with the segments of the
+    # pieces the state shares with it (the others, here those of other inputs, rebuilt)
+    s = Solver(cone, 12, motion=InputSpeed(), z0=1e-3)
+    advance(s, 0, 110)
+    saved, kept = s.get_state_data(), s.get_state()
+    plain = advance(s, 110, 160)
+    for k in range(160, 170):                    # other inputs, then back to step 110
+        s.motion.extend(k * h, (k + 1) * h, 0.5 * cone.V)
+        s.advance_to((k + 1) * h)
+    s.set_state_data(saved)
+    np.testing.assert_array_equal(advance(s, 110, 160), plain)
+    s.set_state(kept)
+    np.testing.assert_array_equal(advance(s, 110, 160), plain)
+    fresh = Solver(cone, 12, motion=InputSpeed(), z0=1e-3)
+    fresh.set_state_data(saved)
+    np.testing.assert_array_equal(advance(fresh, 110, 160), plain)
+    # pieces that differ inside the shared length: back to step 105 (after t*), other
+    # inputs to 125, then the state of step 110 (its pieces 105..109 differ from these)
+    s.set_state_data(earlier := fresh_state_at(105))
+    for k in range(105, 125):
+        s.motion.extend(k * h, (k + 1) * h, 0.7 * cone.V)
+        s.advance_to((k + 1) * h)
+    assert s.motion.pieces.first_difference(saved["motion"]["breaks"],
+                                            saved["motion"]["coef"]) == 105
+    s.set_state_data(saved)
+    np.testing.assert_array_equal(advance(s, 110, 160), plain)
+    assert earlier["t_star"] is not None and earlier["t_star"] == saved["t_star"]

@@ -289,6 +289,17 @@ class Pieces:
         self._refresh()
         self.version += 1
 
+    def first_difference(self, breaks, coef) -> int:
+        """The first piece whose end or coefficients differ between these pieces and the
+        pieces (breaks, coef) (the number of pieces they share otherwise)."""
+        n = min(len(self.coef), len(coef))
+        b = self._arrays()[0]
+        same = (b[1:n + 1] == np.asarray(breaks[1:n + 1], dtype=float)) & \
+            (self.coef[:n] == np.asarray(coef)[:n]).all(axis=1)
+        if len(breaks) and b[0] != breaks[0]:
+            return 0
+        return int(n if same.all() else np.argmin(same))
+
     @property
     def end(self) -> float:
         return self.breaks[-1]

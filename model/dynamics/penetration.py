@@ -23,6 +23,7 @@ With motion (docs/physics.md (M26)-(M30)):
 from __future__ import annotations
 
 import bisect
+import copy
 import math
 
 import numpy as np
@@ -71,6 +72,17 @@ class Penetration:
 
     def energy(self, b, bdot) -> float:
         return 0.5 * bdot @ self.M @ bdot + b @ self.K @ b / (2 * self.alpha)
+
+    def snapshot(self) -> "Penetration":
+        """A copy for a saved state: the stage's matrices and arrays are never changed after
+        it is made, so they are shared; what grows as the run goes (the segments of an input
+        speed) is copied. (A deep copy of a long input run's segments cost 0.1 s.)"""
+        return copy.copy(self)
+
+    def keep_segments(self, k: int) -> bool:
+        """Forget what was built from the speed's pieces k and later (a restored state whose
+        pieces differ from k on); False if nothing would be left to go on from."""
+        return True
 
 
 def _moments(tables):
@@ -201,6 +213,19 @@ class PrescribedPenetration(Penetration):
     def states(self, t):
         C, Cdot, Cddot = self._modal_all(t)
         return _B_times(self.B, C), _B_times(self.B, Cdot), _B_times(self.B, Cddot)
+
+    def snapshot(self) -> "PrescribedPenetration":
+        other = copy.copy(self)
+        other.seg_t, other.seg_piece = list(self.seg_t), list(self.seg_piece)
+        other.seg_C, other.seg_Cdot = list(self.seg_C), list(self.seg_Cdot)
+        return other
+
+    def keep_segments(self, k: int) -> bool:
+        j = bisect.bisect_left(self.seg_piece, k)      # the first segment in piece k or later
+        if j == 0:
+            return False
+        del self.seg_t[j:], self.seg_piece[j:], self.seg_C[j:], self.seg_Cdot[j:]
+        return True
 
     def body(self, t):
         t = np.asarray(t, dtype=float).reshape(-1)
