@@ -683,8 +683,9 @@ class Solver:
                 all(np.array_equal(self.penetration.inputs[k], pen[k])
                     for k in ("b_star", "bdot_star", "v_star", "z_star")):
             keep = self.penetration.snapshot()
+            # (a speed given in advance, not an input, has the same pieces in every state)
             shared = self.motion.pieces.first_difference(motion["breaks"], motion["coef"]) \
-                if motion else len(self.motion.pieces.coef) if self.motion.pieces else 0
+                if motion else math.inf
             if not keep.keep_segments(shared):
                 keep = None
         before = self.motion.get_state()

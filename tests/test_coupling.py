@@ -366,12 +366,9 @@ def test_iterated_exchange_balances_momentum_at_every_communication_point():
     M = cp.mass_for_ratio(CASE1, 0.5)
     side = cp.ElasticCone(CASE1, 8, Z0)
     body = cp.RigidBody(M, V0=CASE1.V, z0=-Z0)
-    h, slope, V_prev = T / 50, -1.0, None
+    h, exchange = T / 50, cp.IteratedExchange(side, body, 9.81, 1e-12)
     for k in range(100):
-        V_in = body.V
-        guess = V_in + (V_in - V_prev if V_prev is not None else 9.81 * h)
-        V_prev = V_in
-        _, slope = cp.iterated_step(side, body, k * h, (k + 1) * h, guess, slope, 1e-12)
+        exchange.step(k * h, (k + 1) * h)
         total = M * body.V + side.out["P_fe"] - M * (CASE1.V + 9.81 * (k + 1) * h)
         assert abs(total) < 1e-9 * M * CASE1.V, (k, total)
 

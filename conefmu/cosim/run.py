@@ -545,18 +545,12 @@ def run_fmpy_iterated(cone_params: dict, body_params: dict, step: float, t_end: 
     cone = FmuCone(_FmpySlave(cone_fmu, cp, "cone"))
     body = FmuBody(_FmpySlave(body_fmu, bp, "body"))
     rows_b, rows_c, iters, status = [], [], [], "ok"
-    V_prev, slope, g = None, -1.0, float(bp["g"])
+    exchange = coupling.IteratedExchange(cone, body, float(bp["g"]), tol * abs(float(cp["V"])))
     try:
         for k in range(n):
             t0, t1 = k * step, (k + 1) * step
-            V_in = body.V
-            guess = V_in + (V_in - V_prev if V_prev is not None else g * step)
-            if cone.out["m_added"] == 0.0:
-                slope = -1.0
-            V_prev = V_in
             try:
-                m, slope = coupling.iterated_step(cone, body, t0, t1, guess, slope,
-                                                  tol * abs(float(cp["V"])))
+                m = exchange.step(t0, t1)
             except (ArithmeticError, FMICallException) as exc:   # CouplingError, a discard
                 status = f"{type(exc).__name__} at t = {t1:.6g} s: {exc}"
                 break

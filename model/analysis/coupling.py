@@ -52,7 +52,8 @@ from ..solver import Solver
 from .fidelity import simulate
 
 __all__ = ["SCHEMES", "FORCES", "ADDED_MASSES", "V_BOUND_FACTOR", "ElasticCone", "RigidCone",
-           "Coupled", "CouplingError", "iterated_step", "ITERATIONS", "ITERATION_TOL",
+           "Coupled", "CouplingError", "iterated_step", "IteratedExchange", "ITERATIONS",
+           "ITERATION_TOL",
            "coupled_drop", "from_histories", "speed_bound", "reference_drop", "compare",
            "added_mass_R", "mass_for_ratio",
            "spurious_growth", "classify"]
@@ -246,6 +247,30 @@ def iterated_step(side, body, t0: float, t1: float, guess: float, slope: float,
         trial = W - r / slope
 
 
+class IteratedExchange:
+    """The iterated exchange of `side` (the cone) and `body` over a run, one iterated_step
+    per communication step: the guess is the body's speed continued linearly (g h over the
+    first step), the secant slope carries over from step to step, reset to dr/dW = -1 while
+    the cone is dry (no water: the body's speed does not depend on the cone's). tol [m/s].
+    The library's master (coupled_drop) and the FMUs' (conefmu.cosim.run_fmpy_iterated)
+    both run it."""
+
+    def __init__(self, side, body, g: float, tol: float, max_iter: int = ITERATIONS):
+        self.side, self.body, self.g, self.tol, self.max_iter = side, body, g, tol, max_iter
+        self.slope, self.V_prev = -1.0, None
+
+    def step(self, t0: float, t1: float) -> int:
+        """Both sides to t1; returns the cone steps it took."""
+        V_in = self.body.V
+        guess = V_in + (V_in - self.V_prev if self.V_prev is not None else self.g * (t1 - t0))
+        if self.side.out["m_added"] == 0.0:
+            self.slope = -1.0
+        self.V_prev = V_in
+        n, self.slope = iterated_step(self.side, self.body, t0, t1, guess, self.slope,
+                                      self.tol, self.max_iter)
+        return n
+
+
 def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str = "plain",
                  extrapolate: int = 0, g: float = 9.81, z0: float = 0.0,
                  cone_model: str = "elastic", n_modes: int = 20, rtol: float = DEFAULT_RTOL,
@@ -286,8 +311,8 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
     V, z, F = np.full(n + 1, np.nan), np.full(n + 1, np.nan), np.full(n + 1, np.nan)
     V[0], z[0], F[0] = body.V, body.z, 0.0
     iterations = np.zeros(n, dtype=int) if scheme == "iterated" else None
-    slope, V_prev = -1.0, None
     tol = check_finite_positive("tol", tol, "> 0, relative to V0") * abs(cone.V)
+    exchange = IteratedExchange(side, body, g, tol)
     bound = speed_bound(cone, mass, cone_model)
     opts = dict(mass=mass, step=step, t_end=t_end, scheme=scheme, extrapolate=extrapolate,
                 g=g, z0=z0, cone_model=cone_model, n_modes=n_modes, force=force,
@@ -301,13 +326,7 @@ def coupled_drop(cone: Cone, mass: float, step: float, t_end: float, scheme: str
             t0, t1 = t[k], t[k + 1]
             V_in, out = body.V, side.out                 # Jacobi: both at t_k
             if scheme == "iterated":
-                # guess: V continued linearly; before contact the first slope is dr/dW = -1
-                # (no water: the body's speed does not depend on the cone's)
-                guess = V_in + (V_in - V_prev if V_prev is not None else g * step)
-                if out["m_added"] == 0.0:
-                    slope = -1.0
-                V_prev = V_in
-                iterations[k], slope = iterated_step(side, body, t0, t1, guess, slope, tol)
+                iterations[k] = exchange.step(t0, t1)
             elif scheme == "plain":
                 side.step(t0, t1, V_in)
                 body.step(t0, step, F=out[force])
