@@ -13,6 +13,7 @@ Dimensionless inside (the paper's scales (2.9)-(2.10)), SI at the interface: `sa
 
 from __future__ import annotations
 
+import bisect
 import copy
 import math
 from collections.abc import Sequence
@@ -82,8 +83,9 @@ class States(Sequence):
         self.B_sing = d["B"]
         self.V, self.z, self.acc = d["v"] * V, d["z"] * cone.w_scale, d["vdot"] * V / T_sc
         wet = (d["stage"] > 0) * cone.rho * R**3
-        self.m_added = loads.added_mass(d["a"]) * wet
-        self.m_interface = (loads.added_mass(d["a"]) - (2 * math.pi / gamma) * d["eu"]) * wet
+        m_a = loads.added_mass(d["a"])
+        self.m_added = m_a * wet
+        self.m_interface = (m_a - (2 * math.pi / gamma) * d["eu"]) * wet
         self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"],
                              None if d.get("moving") is None else d["vdot"]) * cone.F_scale
         self.P_fe = loads.momentum(d["a"], d["v"], d["bdot"], d["f"], P, gamma) * \
@@ -267,14 +269,16 @@ class Solver:
         # starts where the last one ended, at t_step_start) and the slice of times it covers;
         # the times from i on lie in the penetration stage.
         t_c = math.inf if self.stepper is None else self.motion.t_contact
-        i0 = int(np.searchsorted(tau, t_c, side="left"))
+        # bisect, not np.searchsorted: the same index on sorted times, at a fraction of the
+        # cost for the one time of an FMU step
+        i0 = bisect.bisect_left(tau, t_c)
         groups, i = [], i0
         while i < len(tau):
             self._step_until(float(tau[i]))
             if self.penetration is None:                 # tau[i] <= t_step_end
-                j = max(i, int(np.searchsorted(tau, self.t_step_end, side="right")))
+                j = max(i, bisect.bisect_right(tau, self.t_step_end))
             else:                                        # before t*: the last step, clamped
-                j = max(i, int(np.searchsorted(tau, self.t_star, side="left")))
+                j = max(i, bisect.bisect_left(tau, self.t_star))
             if j > i:
                 groups.append((self.step, self.t_step_start, self.t_step_end, i, j))
             i = j
@@ -311,7 +315,7 @@ class Solver:
 
     def _take_step(self):
         step = self.stepper.step()
-        if not np.all(np.isfinite(step.y1)):
+        if not np.isfinite(step.y1).all():
             raise SolverError(f"non-finite state at a/R = {step.a1:.6g} ({self.method})")
         if step.end.t > self.motion.horizon:
             step = self._truncate(step, self.motion.horizon)
@@ -514,7 +518,7 @@ class Solver:
         v, vdot, z = self.penetration.body(tau)
         return {"stage": np.full(K, 2), "t": tau, "a": np.ones(K), "adot": np.zeros(K),
                 "b": b, "bdot": bdot, "bddot": bddot,
-                "f": np.broadcast_to(self.tables.hydro.f1, (K, self.n_modes)),
+                "f": np.repeat(self.tables.hydro.f1[None], K, axis=0),   # cheaper than a view
                 "B": np.zeros(K), "K_alpha_b": np.matmul(self.system.K_alpha, b[..., None])[..., 0],
                 "v": v, "vdot": vdot, "z": z, "eu": np.full(K, self._eu_wet())}
 

@@ -32,7 +32,7 @@ def singular_coefficient(a, adot, num):
 def force(a, B, bddot, f, vdot=None):
     """F = 2 pi (a B + b'' . f(a)) (+ m_a(a) v' with motion, (M12)): a, B, v' (...), b'' and
     f (..., N)."""
-    F = 2.0 * math.pi * (a * B + (bddot * f).sum(axis=-1))
+    F = 2.0 * math.pi * (a * B + np.add.reduce(bddot * f, axis=-1))   # .sum(-1), no wrapper
     return F if vdot is None else F + added_mass(a) * vdot
 
 
@@ -47,7 +47,7 @@ def momentum(a, v, bdot, f, P, gamma: float):
     water's momentum (M19, F = dP_f/dt by (M12)) and the shell's elastic momentum relative to
     the frame (M18), downward positive; a, v (...), b', f (..., N), P (N,). With the body's
     M V it makes the momentum that only gravity changes, (M34)."""
-    return (added_mass(a) * v + 2.0 * math.pi * (f * bdot).sum(axis=-1)
+    return (added_mass(a) * v + 2.0 * math.pi * np.add.reduce(f * bdot, axis=-1)
             - (2.0 * math.pi / gamma) * (bdot @ P))
 
 

@@ -34,14 +34,16 @@ class WagnerBreakdown(ArithmeticError):
 
 def wagner_time(a, b, Q):
     """t(a) = pi a / 4 + b . Q(a) (3.20): a (...), b and Q (..., N)."""
-    return 0.25 * math.pi * np.asarray(a) + (b * Q).sum(axis=-1)
+    # np.add.reduce: x.sum(axis=-1) to the bit without ndarray.sum's Python wrapper, which
+    # costs more than the sum itself at the one time of an FMU step
+    return 0.25 * math.pi * np.asarray(a) + np.add.reduce(b * Q, axis=-1)
 
 
 def contact_speed(b, bdot, Q, dQ, v=1.0):
     """The numerator v - Q . b' and the denominator pi/4 + Q' . b of da/dt (3.37) (v = 1 at
     the paper's constant speed, the body's speed in its units with motion, (M9)), each of
     shape (...) for b, b', Q, Q' of shape (..., N)."""
-    return v - (Q * bdot).sum(axis=-1), 0.25 * math.pi + (dQ * b).sum(axis=-1)
+    return v - np.add.reduce(Q * bdot, axis=-1), 0.25 * math.pi + np.add.reduce(dQ * b, axis=-1)
 
 
 def holds(num, den):

@@ -55,15 +55,24 @@ _state: dict = {}
 _p, _i, _d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 
 
+_addressof, _from_buffer = ctypes.addressof, ctypes.c_char.from_buffer
+
+
 def _addr(x):
-    return x.ctypes.data
+    """The address of a C-contiguous array's data. numpy's x.ctypes.data builds a Python
+    helper object (~1.4 us, a few dozen per Radau step); a writable array's buffer gives
+    the same address in ~0.35 us. Read-only or empty arrays take numpy's way."""
+    try:
+        return _addressof(_from_buffer(x))
+    except (TypeError, ValueError, BufferError):
+        return x.ctypes.data
 
 
 def _checked(x, shape):
     if not (isinstance(x, np.ndarray) and x.dtype == np.float64 and x.shape == shape
             and x.flags.c_contiguous):
         raise ValueError(f"Radau kernel: expected a C-contiguous float64 array of shape {shape}")
-    return x.ctypes.data
+    return _addr(x)
 
 
 def _compilers():
@@ -194,6 +203,13 @@ def lib():
         return cdll
 
 
+def _cdll():
+    """The loaded kernel for the wrappers below, which run only once a backend chose it:
+    lib() without its environment lookup, the cost of a small C call."""
+    cdll = _state.get("lib")
+    return cdll if cdll is not None else lib()
+
+
 def origin() -> str:
     """Which code radau13 runs: "shipped" (the library an FMU carries), "compiled" (built on
     this host) or "numpy"."""
@@ -242,8 +258,9 @@ def available() -> bool:
 
 class _Packed:
     """Arrays packed into one byte buffer at fixed offsets, so that a C call needs one
-    address (numpy's .ctypes.data costs ~1 us) and a deep copy is one array copy; no address
-    is ever stored in it, so a copied or unpickled one is as good as the original."""
+    address and a deep copy is one array copy. The addresses are kept once taken (a step
+    asks for the same ones several times) but never copied or pickled (__getstate__), so a
+    copied or unpickled one is as good as the original."""
 
     _layouts: dict = {}
 
@@ -266,8 +283,17 @@ class _Packed:
         return self.buf[off:off + nbytes].view(dtype).reshape(shape)
 
     def addresses(self, names):
-        base, offsets = self.buf.ctypes.data, self.offsets
-        return tuple(base + offsets[name][0] for name in names)
+        known = self.__dict__.setdefault("_addresses", {})
+        out = known.get(names)
+        if out is None:
+            base, offsets = _addr(self.buf), self.offsets
+            out = known[names] = tuple(base + offsets[name][0] for name in names)
+        return out
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_addresses", None)
+        return state
 
 
 class IterationMatrices(_Packed):
@@ -311,7 +337,7 @@ def factor(sv, parts, Kalpha) -> IterationMatrices:
         it.view("wt")[:] = parts[4]
     u = np.ascontiguousarray(u, dtype=float)
     sv_a, adot_, M0_a, g_a, LU, piv, w, den, wt = it.args()
-    info = lib().radau_factor(N, it.K, extra, sv_a, adot_, M0_a, _checked(Kalpha, (N, N)),
+    info = _cdll().radau_factor(N, it.K, extra, sv_a, adot_, M0_a, _checked(Kalpha, (N, N)),
                               _addr(u), g_a, wt, LU, piv, w, den)
     if info:
         raise ArithmeticError("singular iteration matrix in Radau step")
@@ -325,7 +351,7 @@ def solve(it: IterationMatrices, k: int, r) -> np.ndarray:
     r = np.ascontiguousarray(r, dtype=float)
     x = np.empty(it.n)
     sv, adot, M0, g, LU, piv, w, den, wt = it.args()
-    lib().radau_solve(it.N, it.K, it.extra, k, sv, adot, M0, g, LU, piv, w, den, wt,
+    _cdll().radau_solve(it.N, it.K, it.extra, k, sv, adot, M0, g, LU, piv, w, den, wt,
                       _checked(r, x.shape), _addr(x))
     return x
 
@@ -377,7 +403,7 @@ def stage_tables(hydro: HydroArrays, gamma: float, a, motion=None) -> StageTable
     else:
         e, u, meff = st.addresses(st.MOTION)
         extra = (motion.P_address, motion.mu, e, u, meff if motion.free else None)
-    info = lib().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
+    info = _cdll().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
                               *hydro.tables, float(gamma),
                               *st.addresses(st.NAMES), *extra)
     if info:
@@ -433,7 +459,7 @@ def attempt(method: MethodArrays, it: IterationMatrices, st: StageTables, hydro:
     atol_t = float(atol_blocks[2]) if extra else 0.0
     tabs = _motion_tables(st, motion)
     while True:
-        status = lib().radau_attempt(
+        status = _cdll().radau_attempt(
             s, N, method.m, float(h), float(h_prev), method.address, hydro.Kalpha,
             float(gamma), _checked(y, (n,)), _checked(f0, (n,)), zp, *it.args(), float(rtol),
             float(atol_blocks[0]), float(atol_blocks[1]), atol_t, float(tol), int(maxiter),
@@ -460,7 +486,7 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
     row, mat = 8 * N * (s - 1), 8 * N * N * (s - 1)           # bytes to the last stage
     if motion is None:
         out = np.empty(8 * N + 2 + N * N)
-        lib().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
+        _cdll().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
                         float(gamma), _checked(y, (2 * N,)), _addr(out))
         num, den = float(out[2 * N]), float(out[2 * N + 1])
         return num, den, out[2 * N + 2:4 * N + 2], (num / den, out[8 * N + 2:].reshape(N, N),
@@ -471,7 +497,7 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
         motion.ensure(float(y[-1]))
     out = np.empty(3 * N + 4 + 3 * n + N * N)
     e, u, meff = st.addresses(st.MOTION)
-    lib().end_point_motion(N, motion.address(), float(st.a[-1]), L + mat, Q + row, dQ + row,
+    _cdll().end_point_motion(N, motion.address(), float(st.a[-1]), L + mat, Q + row, dQ + row,
                            S + mat, e + row, u + row, meff + 8 * (s - 1), hydro.Kalpha,
                            float(gamma), _checked(y, (n,)), _addr(out))
     num, den = float(out[2 * N]), float(out[2 * N + 1])
@@ -494,7 +520,7 @@ def stage_rhs(st: StageTables, hydro: HydroArrays, gamma, y, Z, motion=None):
     F, t_need = np.empty((s, n)), np.empty(1)
     tabs = _motion_tables(st, motion)
     while True:
-        status = lib().stage_rhs_at(s, N, hydro.Kalpha, float(gamma), _checked(y, (n,)),
+        status = _cdll().stage_rhs_at(s, N, hydro.Kalpha, float(gamma), _checked(y, (n,)),
                                     _checked(Z, (s, n)), *st.addresses(("Q", "dQ", "f", "L")),
                                     None if motion is None else motion.address(), *tabs,
                                     _addr(F), _addr(t_need))
@@ -513,7 +539,7 @@ def wagner(b, bdot, Q, dQ, v=None):
     K, N = arrays[0].shape
     num, den = np.empty(K), np.empty(K)
     va = None if v is None else _checked(np.ascontiguousarray(v, dtype=float), (K,))
-    lib().wagner(K, N, *(_checked(x, (K, N)) for x in arrays), va, _addr(num), _addr(den))
+    _cdll().wagner(K, N, *(_checked(x, (K, N)) for x in arrays), va, _addr(num), _addr(den))
     return num, den
 
 
@@ -588,7 +614,7 @@ def prescribed_speed(motion: MotionArrays, t):
     stage right-hand sides and the end point call), for the test against Pieces.values."""
     t = np.ascontiguousarray(t, dtype=float)
     v, vd = np.empty(len(t)), np.empty(len(t))
-    if lib().prescribed_speed(len(t), motion.address(), _addr(t), _addr(v), _addr(vd)):
+    if _cdll().prescribed_speed(len(t), motion.address(), _addr(t), _addr(v), _addr(vd)):
         raise ValueError("Radau kernel: not a prescribed speed with pieces")
     return v, vd
 
@@ -635,8 +661,8 @@ class OutputKernel:
         for c, (y0, y1) in zip(coefs, ys, strict=True):
             if c.shape != (m, n) or y0.shape != (n,) or y1.shape != (n,):
                 raise ValueError("impact_states: steps of different shapes")
-        pointers = np.array([[c.ctypes.data for c in coefs], [y[0].ctypes.data for y in ys],
-                             [y[1].ctypes.data for y in ys]], dtype=np.uintp)
+        pointers = np.array([[_addr(c) for c in coefs], [_addr(y[0]) for y in ys],
+                             [_addr(y[1]) for y in ys]], dtype=np.uintp)
         ends = np.ascontiguousarray(ends, dtype=float)
         step_of = np.ascontiguousarray(step_of, dtype=np.intc)
         if ends.shape != (len(steps), 4) or step_of.shape != (K,):
@@ -646,8 +672,8 @@ class OutputKernel:
         width = len(self.COLUMNS) + n + 4 * N
         out = np.empty((K, width))
         hy = self.hydro
-        row, size = pointers.ctypes.data, pointers.itemsize * len(steps)
-        info = lib().impact_states(
+        row, size = _addr(pointers), pointers.itemsize * len(steps)
+        info = _cdll().impact_states(
             K, N, m, _addr(tau), _addr(step_of), row, row + size, row + 2 * size, _addr(ends),
             hy.P, hy.order, hy.G, *hy.tables, hy.Kalpha,
             self.gamma, self.t0, None if self.motion is None else self.motion.address(),

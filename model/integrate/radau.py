@@ -243,7 +243,8 @@ class CompiledBackend:
         """The Jacobian's parts at (a, y): those the step's end point `end` carries if it is
         at (a, y) (part of the stepper's saved state, so a restored run repeats them), else
         the system's."""
-        if end is not None and end.parts is not None and end.a == a and np.array_equal(end.y, y):
+        if end is not None and end.parts is not None and end.a == a and \
+                end.y.shape == np.shape(y) and (end.y == y).all():   # np.array_equal, cheaper
             return end.parts
         return self.sys.jacobian_parts(a, y)
 
@@ -435,7 +436,8 @@ class RadauIIA(Stepper):
         a1 = a + h
         if abs(a1 - 1.0) < 1e-12:
             a1 = 1.0
-        coef = np.vstack([y[None], (Z.T @ self.k["dense_matrix"]).T])
+        coef = np.empty((len(Z) + 1, len(y)))            # np.vstack's values, without its cost
+        coef[0], coef[1:] = y, (Z.T @ self.k["dense_matrix"]).T
         end = self.backend.end_point(a1, y1)
         self.nfev += 1
         step = Step(a, a1, y, y1, coef=coef, end=end)
