@@ -334,3 +334,23 @@ def test_output_states_in_c_equal_a_root_and_kinematics_in_numpy(motion):
     assert abs(out["a"][0] - step.a0) == 0 and abs(out["a"][1] - step.a1) == 0
     if motion != "constant":
         assert np.ptp(ref["v"]) > 0 and np.abs(ref["vdot"]).min() > 0
+
+
+def test_array_addresses_are_numpys_and_never_outlive_a_copy():
+    """The kernel's fast address (the buffer protocol) is numpy's ctypes.data for writable,
+    read-only, empty and non-contiguous arrays, and a packed buffer's kept addresses are
+    not carried into a deep copy or a pickle (whose buffers lie elsewhere)."""
+    import copy
+    import pickle
+    x = np.arange(12.0)
+    ro = np.arange(3.0)
+    ro.flags.writeable = False
+    for a in (x, ro, np.empty(0), x[::2], x.reshape(3, 4)[:, 1:], np.zeros((2, 3), order="F")):
+        assert kernel._addr(a) == a.ctypes.data
+    it = kernel.IterationMatrices(4, 2, 1.0)
+    first = it.args()
+    assert it.args() == first and first[0] == it.buf.ctypes.data
+    for other in (copy.deepcopy(it), pickle.loads(pickle.dumps(it)), copy.copy(it)):
+        assert other.args()[0] == other.buf.ctypes.data
+        assert other.args()[2:] == tuple(a - first[0] + other.buf.ctypes.data
+                                         for a in first[2:])
