@@ -6,7 +6,10 @@ run --rounds times in this process. The FMU runs in this interpreter (libcosimpy
 load it here), so its own modules can be wrapped: CPU time (time.thread_time, on the thread
 that makes the call) is summed per bucket, exclusive:
 
-    Radau steps          model.Solver._take_step (the stepper, its kernel and checks)
+    C kernel             the calls into the compiled kernel (radau_kernel.c: stage tables,
+                         factorisations, Newton iterations, end points, output states), out
+                         of the buckets below: the arithmetic no Python work could save
+    Radau steps          model.Solver._take_step (the stepper and checks, in Python)
     output states        model.Solver._impact_states (the root of (3.20) at the output
                          time and the kinematics there: one kernel call, or numpy)
     rest of states       model.Solver._states (advance_to's body) minus the two above
@@ -173,6 +176,10 @@ def main(argv=None) -> int:
             b.wrap(M.Solver, "_take_step", "Radau steps")
             b.wrap(M.Solver, "_states", "rest of states")
             b.wrap(M.Solver, "_impact_states", "output states")
+            import model.integrate.kernel as K
+            cdll = K._state.get("lib")          # the FMU's loaded kernel (None: numpy)
+            for name in ([] if cdll is None else K.C_FUNCTIONS):
+                b.wrap(cdll, name, "C kernel")
         one_run()
         b.t.clear()
         b.tids.clear()
@@ -205,8 +212,8 @@ def main(argv=None) -> int:
         python = sum(b.t.values())
         fmu_threads = b.tids
         fmu_cpu = sum(cpu[t] for t in fmu_threads) * 1e-9
-        names = {"cone": ("Radau steps", "output states", "rest of states", "outputs",
-                          "rest of doStep", "getters"),
+        names = {"cone": ("C kernel", "Radau steps", "output states", "rest of states",
+                          "outputs", "rest of doStep", "getters"),
                  "mass": ("rest of doStep", "getters"), "bare": ("doStep", "getters")}
         rows = [(k, b.t[k]) for k in names[args.kind]]
         rows.append(("outside Python", fmu_cpu - python))

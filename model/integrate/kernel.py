@@ -120,23 +120,25 @@ def _key() -> str:
     return h.hexdigest()[:16]
 
 
+_SIGNATURES = {  # the C functions and their argument types
+    "radau_factor": [_i, _i, _i, _p, _d] + [_p] * 9,
+    "radau_solve": [_i, _i, _i, _i, _p, _d] + [_p] * 9,
+    "radau_attempt": [_i, _i, _i, _d, _d, _p, _p, _d, _p, _p, _p, _p, _d] + [_p] * 7
+    + [_d, _d, _d, _d, _d, _i] + [_p] * 11,
+    "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 6 + [_d] + [_p] * 3,
+    "end_point": [_i] + [_p] * 6 + [_d, _p, _p],
+    "end_point_motion": [_i, _p, _d] + [_p] * 8 + [_d, _p, _p],
+    "wagner": [_i, _i] + [_p] * 7,
+    "prescribed_speed": [_i] + [_p] * 4,
+    "stage_rhs_at": [_i, _i, _p, _d] + [_p] * 12,
+    "impact_states": [_i, _i, _i] + [_p] * 6 + [_i, _i, _i] + [_p] * 8 + [_d, _d, _p, _p, _p],
+}
+C_FUNCTIONS = tuple(_SIGNATURES)
+
+
 def _load(path: Path):
     cdll = ctypes.CDLL(str(path))
-    signatures = {
-        "radau_factor": [_i, _i, _i, _p, _d] + [_p] * 9,
-        "radau_solve": [_i, _i, _i, _i, _p, _d] + [_p] * 9,
-        "radau_attempt": [_i, _i, _i, _d, _d, _p, _p, _d, _p, _p, _p, _p, _d] + [_p] * 7
-        + [_d, _d, _d, _d, _d, _i] + [_p] * 11,
-        "stage_tables": [_i] * 5 + [_p] * 8 + [_d] + [_p] * 6 + [_d] + [_p] * 3,
-        "end_point": [_i] + [_p] * 6 + [_d, _p, _p],
-        "end_point_motion": [_i, _p, _d] + [_p] * 8 + [_d, _p, _p],
-        "wagner": [_i, _i] + [_p] * 7,
-        "prescribed_speed": [_i] + [_p] * 4,
-        "stage_rhs_at": [_i, _i, _p, _d] + [_p] * 12,
-        "impact_states": [_i, _i, _i] + [_p] * 6 + [_i, _i, _i] + [_p] * 8 + [_d, _d, _p, _p,
-                                                                           _p],
-    }
-    for name, argtypes in signatures.items():
+    for name, argtypes in _SIGNATURES.items():
         fn = getattr(cdll, name)
         fn.restype, fn.argtypes = _i, argtypes
     return cdll
