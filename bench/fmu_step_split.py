@@ -178,7 +178,8 @@ def main(argv=None) -> int:
             b.wrap(M.Solver, "_impact_states", "output states")
             import model.integrate.kernel as K
             cdll = K._state.get("lib")          # the FMU's loaded kernel (None: numpy)
-            for name in ([] if cdll is None else K.C_FUNCTIONS):
+            # (an FMU built before C_FUNCTIONS existed: no such bucket, its C in the others)
+            for name in ([] if cdll is None else getattr(K, "C_FUNCTIONS", ())):
                 b.wrap(cdll, name, "C kernel")
         one_run()
         b.t.clear()
