@@ -234,8 +234,8 @@ W, IMP, LOADS, PEN = ("model/dynamics/wagner.py", "model/dynamics/impact.py",
                       "model/dynamics/loads.py", "model/dynamics/penetration.py")
 C, SHELL, MOT = ("model/integrate/radau_kernel.c", "model/core/shell.py",
                  "model/dynamics/motion.py")
-NUM_PY = "v - (Q * bdot).sum(axis=-1)"
-DEN_PY = "0.25 * math.pi + (dQ * b).sum(axis=-1)"
+NUM_PY = "v - np.add.reduce(Q * bdot, axis=-1)"
+DEN_PY = "0.25 * math.pi + np.add.reduce(dQ * b, axis=-1)"
 RB_PY = "r_b = -k.K_alpha_b + (g * k.adot * k.num * (2.0 * a**2 / math.pi))[:, None] * Q"
 BDOT_PY = "k.bdot = _matvec(Minv, k.q - g * f)"
 SLOPE_PY = "np.concatenate([k.bdot, -_matvec(self.K_alpha, k.b)], axis=1)"
@@ -244,9 +244,9 @@ BDOT_END_C = "bdot[r] = q[r] - gamma * f[r];"
 K_END_C = ("slope[N + r] = -kb / adot;", "u[N + r] = -kb / (adot * adot);")
 MASS_PY = "np.linalg.inv(self.eye + self.gamma * S)"
 MASS_C = "double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);"
-FORCE_PY = "F = 2.0 * math.pi * (a * B + (bddot * f).sum(axis=-1))"
+FORCE_PY = "F = 2.0 * math.pi * (a * B + np.add.reduce(bddot * f, axis=-1))"
 B_PY = "return (2.0 / math.pi) * a * adot * num"
-T_PY = "return 0.25 * math.pi * np.asarray(a) + (b * Q).sum(axis=-1)"
+T_PY = "return 0.25 * math.pi * np.asarray(a) + np.add.reduce(b * Q, axis=-1)"
 C0_PY = "self.C0 = self.B.T @ (self.M @ b_star)"
 CD0_PY = "self.Cdot0 = self.B.T @ (self.M @ bdot_star)"
 XXM, TTM = "xx_m = -k * self.du()", "tt_m = -k * (self.u() + self.psi) / x"
@@ -257,8 +257,7 @@ V_PY = "k.v = (Pi + (2 * math.pi / g) * (k.e * x1).sum(axis=1)) / k.m_eff"
 VDOT_PY = "k.vdot = (m.mu * m.G - 2 * math.pi * a * B"
 SLOPE_M_PY = "-_matvec(self.K_alpha, k.b) - self.motion.gs * self.P,"
 QS_LOAD = "alpha * (vdot - gs) * P"
-M_INT_PY = ('self.m_interface = (loads.added_mass(d["a"]) - (2 * math.pi / gamma) * d["eu"])'
-            ' * wet')
+M_INT_PY = 'self.m_interface = (m_a - (2 * math.pi / gamma) * d["eu"]) * wet'
 EU_C = "for (int r = 0; r < N; r++) eu += e[r] * u[r];"
 # the output path in C (radau_kernel.c impact_states): (3.35), (3.40), (M16), (3.20)
 RB_FORCING_C = "double c = gamma * adot * num * (2.0 * (a * a) / PI);"
@@ -284,12 +283,12 @@ def _both(name, py_old, py_new, c_old, c_new, equation, file=W, tests=IMPACT, py
 MUTANTS: list[Mutant] = [
     # --- the seven of issue 15's table
     *_both("(3.37) denominator: Q'.b x 1.05", DEN_PY,
-           "0.25 * math.pi + 1.05 * (dQ * b).sum(axis=-1)",
+           "0.25 * math.pi + 1.05 * np.add.reduce(dQ * b, axis=-1)",
            "de += dQ[r] * b[r];", "de += 1.05 * dQ[r] * b[r];", "(3.37)"),
-    *_both("(3.37) numerator: Q.b' x 1.05", NUM_PY, "v - 1.05 * (Q * bdot).sum(axis=-1)",
+    *_both("(3.37) numerator: Q.b' x 1.05", NUM_PY, "v - 1.05 * np.add.reduce(Q * bdot, axis=-1)",
            "nu -= Q[r] * bdot[r];", "nu -= 1.05 * Q[r] * bdot[r];", "(3.37)"),
     *_both("(3.37) denominator: pi/4 x 1.01", DEN_PY,
-           "1.01 * 0.25 * math.pi + (dQ * b).sum(axis=-1)",
+           "1.01 * 0.25 * math.pi + np.add.reduce(dQ * b, axis=-1)",
            "double nu = v, de = PI_4;", "double nu = v, de = 1.01 * PI_4;", "(3.37)"),
     _m("C'(t*) without M (erratum 2 reverted)", PEN, CD0_PY,
        "self.Cdot0 = self.B.T @ bdot_star", "(3.21), NOTES erratum 2", PENETRATION),
@@ -331,9 +330,9 @@ MUTANTS: list[Mutant] = [
     *_both("(3.35) M^-1 dropped (b'' = r_b)", "k.bddot = _matvec(Minv, r_b)", "k.bddot = r_b",
            "chol_solve(N, L, bddot);", "", "(3.35)", IMP),
     # --- (3.37) signs
-    *_both("(3.37) sign of Q.b'", NUM_PY, "v + (Q * bdot).sum(axis=-1)",
+    *_both("(3.37) sign of Q.b'", NUM_PY, "v + np.add.reduce(Q * bdot, axis=-1)",
            "nu -= Q[r] * bdot[r];", "nu += Q[r] * bdot[r];", "(3.37)"),
-    *_both("(3.37) sign of Q'.b", DEN_PY, "0.25 * math.pi - (dQ * b).sum(axis=-1)",
+    *_both("(3.37) sign of Q'.b", DEN_PY, "0.25 * math.pi - np.add.reduce(dQ * b, axis=-1)",
            "de += dQ[r] * b[r];", "de -= dQ[r] * b[r];", "(3.37)"),
     # --- (3.40) B = (2/pi) a a' (1 - Q.b')
     *_both("(3.40) B x 1.05", B_PY, "return 1.05 * (2.0 / math.pi) * a * adot * num", B_C,
@@ -342,14 +341,14 @@ MUTANTS: list[Mutant] = [
            "double B = -(2.0 / PI) * a * adot * num;", "(3.40)", LOADS),
     # --- (3.20) t = pi a / 4 + b.Q
     _m("(3.20) b.Q x 1.05", W, T_PY,
-       "return 0.25 * math.pi * np.asarray(a) + 1.05 * (b * Q).sum(axis=-1)", "(3.20)"),
+       "return 0.25 * math.pi * np.asarray(a) + 1.05 * np.add.reduce(b * Q, axis=-1)", "(3.20)"),
     _m("(3.19) gamma f x 1.05 in the C output", C, "bdot[r] = Y[N + r] - gamma * f[r];",
        "bdot[r] = Y[N + r] - 1.05 * gamma * f[r];", "(3.19)", tuple(IMPACT) + KERNEL_MIRROR),
     _m("(3.20) b.Q x 1.05 in the C output root", C, T_C[0], T_C[0].replace("+ bq", "+ 1.05 * bq"),
        "(3.20)", tuple(IMPACT) + KERNEL_MIRROR,
        also=[(T_C[1], T_C[1].replace("+ bq", "+ 1.05 * bq"))]),
     _m("(3.20) sign of b.Q", W, T_PY,
-       "return 0.25 * math.pi * np.asarray(a) - (b * Q).sum(axis=-1)", "(3.20)"),
+       "return 0.25 * math.pi * np.asarray(a) - np.add.reduce(b * Q, axis=-1)", "(3.20)"),
     # --- (3.21) the penetration stage's start
     _m("(3.21) C(t*) x 1.05", PEN, C0_PY, "self.C0 = 1.05 * self.B.T @ (self.M @ b_star)",
        "(3.21)", PENETRATION),
@@ -437,7 +436,8 @@ MUTANTS: list[Mutant] = [
        "(M41)", INTERFACE + KERNEL_MIRROR),
     # --- (M34), (M42): the momentum P_fe and the iterated exchange
     _m("(M34) water's momentum 2 pi f.b' x 1.05", "model/dynamics/loads.py",
-       "2.0 * math.pi * (f * bdot).sum(axis=-1)", "2.1 * math.pi * (f * bdot).sum(axis=-1)",
+       "2.0 * math.pi * np.add.reduce(f * bdot, axis=-1)",
+       "2.1 * math.pi * np.add.reduce(f * bdot, axis=-1)",
        "(M34)", ITERATED),
     _m("(M34) shell's elastic momentum x 1.05", "model/dynamics/loads.py",
        "- (2.0 * math.pi / gamma) * (bdot @ P))", "- 1.05 * (2.0 * math.pi / gamma) * (bdot @ P))",
