@@ -95,6 +95,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmu", help="ConeFMU.fmu (N_max = 20); default: build one from this tree")
     parser.add_argument("--host", default="libcosim", choices=("libcosim", "fmpy"))
+    parser.add_argument("--no-kernel-bucket", action="store_true",
+                        help="leave the C calls unwrapped (their ~1 us of timing each stays out "
+                             "of an A/B comparison)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--step-us", type=float, default=100.0)
     parser.add_argument("--rounds", type=int, default=10)
@@ -177,7 +180,7 @@ def main(argv=None) -> int:
             b.wrap(M.Solver, "_states", "rest of states")
             b.wrap(M.Solver, "_impact_states", "output states")
             import model.integrate.kernel as K
-            cdll = K._state.get("lib")          # the FMU's loaded kernel (None: numpy)
+            cdll = None if args.no_kernel_bucket else K._state.get("lib")   # None: numpy
             # (an FMU built before C_FUNCTIONS existed: no such bucket, its C in the others)
             for name in ([] if cdll is None else getattr(K, "C_FUNCTIONS", ())):
                 b.wrap(cdll, name, "C kernel")

@@ -1,0 +1,139 @@
+"""Instructions per ConeFMU communication step, against the trivial FMU (issue 16, Build 5).
+
+The per-step timings of bench_fmu_step.py and fmu_step_split.py move by up to 2x from
+minute to minute on this shared 2-core machine; instruction counts do not. This runs each FMU
+through fmpy (doStep, then getReal of every Real output: what a recording master does) under
+valgrind's callgrind, with instrumentation switched on (callgrind_control -i on) only for
+--steps communication steps after the first, so imports, instantiation and initialisation
+are not counted. It reports, per communication step:
+
+    cone        all instructions of a ConeFMU step (the defaults: case 2, V = 12 m/s, N = 20,
+                0.1 ms steps: impact and penetration stage)
+    kernel      the part inside the compiled kernel (radau_kernel.c: stage tables, the Newton
+                iterations, factorisations, end and output points), called through ctypes,
+                counted inclusive of libffi's nested ffi_call
+    python      cone - kernel: the interpreter, numpy, pythonfmu and fmpy
+    mass        a whole step of the trivial FMU (bench_fmu_step.py's falling mass on the same
+                plumbing)
+
+and the ratios cone / mass (the goal's ratio, in instructions) and (kernel + mass) / mass, the
+ratio a ConeFMU would have if it did nothing in Python beyond what the trivial FMU does: a
+floor no plumbing work can go below. Instructions are not time (cache misses, branch
+mispredictions and the C's floating point weigh differently), but they are repeatable to the
+last digit: an A/B of two builds (--fmu, one after the other) needs no interleaving.
+
+    python bench/fmu_instructions.py [--fmu ConeFMU.fmu] [--steps 200] [--no-mass]
+
+Needs valgrind (callgrind_control and callgrind_annotate come with it). Takes 2-4 minutes.
+The last line is `SUMMARY {json}`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+# The child: one FMU through fmpy, instrumented for steps 1..n (step 0 warms the caches).
+_CHILD = r"""
+import os, subprocess, sys
+sys.path.insert(0, {bench!r})
+import fmpy
+from bench_fmu_step import FmpyInstances
+unzip = fmpy.extract({fmu!r}, unzipdir={unzip!r})
+run = FmpyInstances(unzip, 1)
+fmu, vr = run.fmus[0], run.vr_real
+def step(k):
+    fmu.doStep(currentCommunicationPoint=k * {h!r}, communicationStepSize={h!r})
+    fmu.getReal(vr)
+step(0)
+toggle = ["callgrind_control", "-i"]
+subprocess.run(toggle + ["on", str(os.getpid())], check=True, capture_output=True)
+for k in range(1, {n} + 1):
+    step(k)
+subprocess.run(toggle + ["off", str(os.getpid())], check=True, capture_output=True)
+run.free()
+"""
+
+
+def count(fmu: Path, steps: int, step_s: float, work: Path) -> dict:
+    """Instructions of `steps` communication steps of `fmu`: total, and inside the nested
+    ffi_call (the compiled kernel, called through ctypes from within fmpy's own ctypes call
+    of fmi2DoStep)."""
+    work.mkdir(parents=True, exist_ok=True)
+    script = work / "child.py"
+    script.write_text(_CHILD.format(bench=str(ROOT / "bench"), fmu=str(fmu),
+                                    unzip=str(work / "unzip"), h=step_s, n=steps))
+    out = work / "callgrind.out"
+    done = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
+                           f"--callgrind-out-file={out}", sys.executable, str(script)],
+                          capture_output=True, text=True, timeout=1800)
+    if done.returncode != 0 or not out.exists():
+        raise SystemExit(f"callgrind run of {fmu} failed:\n{done.stderr[-2000:]}")
+    annotate = subprocess.run(["callgrind_annotate", "--inclusive=yes", str(out)],
+                              capture_output=True, text=True, check=True).stdout
+    total = _number(re.search(r"^\s*([\d,]+) \(100\.0+%\)\s+PROGRAM TOTALS", annotate, re.M))
+    nested = re.search(r"^\s*([\d,]+) \([\d.]+%\)\s+\S*:ffi_call'2 ", annotate, re.M)
+    return {"total": total, "kernel": _number(nested) if nested else 0}
+
+
+def _number(match) -> int:
+    if match is None:
+        raise SystemExit("callgrind_annotate: no PROGRAM TOTALS line")
+    return int(match.group(1).replace(",", ""))
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fmu", help="ConeFMU.fmu (default: build one from this tree)")
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--step-us", type=float, default=100.0)
+    parser.add_argument("--no-mass", action="store_true", help="count the ConeFMU only")
+    args = parser.parse_args(argv)
+    for tool in ("valgrind", "callgrind_control", "callgrind_annotate"):
+        if shutil.which(tool) is None:
+            raise SystemExit(f"{tool} not found: this benchmark needs valgrind")
+    import bench_fmu_step as bench
+    with tempfile.TemporaryDirectory(prefix="conefmu-instr-") as tmp:
+        tmp = Path(tmp)
+        fmu = Path(args.fmu) if args.fmu else None
+        if fmu is None:
+            subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--n-max", "20",
+                            "--dest", str(tmp / "cone")], check=True, capture_output=True,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+            fmu = tmp / "cone" / "ConeFMU.fmu"
+        h = args.step_us * 1e-6
+        cone = count(fmu, args.steps, h, tmp / "run-cone")
+        mass = None if args.no_mass else \
+            count(bench.build_mass_fmus(tmp / "mass")["mass"], args.steps, h, tmp / "run-mass")
+    n = args.steps
+    per = {"cone": cone["total"] / n, "kernel": cone["kernel"] / n,
+           "python": (cone["total"] - cone["kernel"]) / n}
+    if mass is not None:
+        per["mass"] = mass["total"] / n
+    print(f"instructions per communication step ({n} steps of {args.step_us:g} us, fmpy, "
+          f"callgrind), {fmu}:")
+    for key, value in per.items():
+        print(f"  {key:<8}{value:14,.0f}")
+    summary = {"fmu": str(fmu), "steps": n, "per_step": per}
+    if mass is not None:
+        summary["cone_over_mass"] = per["cone"] / per["mass"]
+        summary["floor_over_mass"] = (per["kernel"] + per["mass"]) / per["mass"]
+        print(f"  cone / mass {summary['cone_over_mass']:.1f}; with no Python beyond the "
+              f"trivial FMU's: (kernel + mass) / mass = {summary['floor_over_mass']:.1f} "
+              "(goal 2)")
+    print("SUMMARY " + json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
