@@ -23,6 +23,7 @@ mispredictions and the C's floating point weigh differently), but they are repea
 last digit: an A/B of two builds (--fmu, one after the other) needs no interleaving.
 
     python bench/fmu_instructions.py [--fmu ConeFMU.fmu] [--steps 200] [--no-mass]
+        [--set NAME=VALUE ...]      (ConeFMU parameters, set in initialisation mode)
 
 Needs valgrind (callgrind_control and callgrind_annotate come with it). Takes 2-4 minutes.
 The last line is `SUMMARY {json}`.
@@ -48,10 +49,28 @@ _CHILD = r"""
 import os, subprocess, sys
 sys.path.insert(0, {bench!r})
 import fmpy
-from bench_fmu_step import FmpyInstances
+from fmpy.fmi2 import FMU2Slave
 unzip = fmpy.extract({fmu!r}, unzipdir={unzip!r})
-run = FmpyInstances(unzip, 1)
-fmu, vr = run.fmus[0], run.vr_real
+md = fmpy.read_model_description(unzip)
+byname = {{v.name: v for v in md.modelVariables}}
+vr = [v.valueReference for v in md.modelVariables
+      if v.causality == "output" and v.type == "Real"]
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="i0")
+fmu.instantiate(loggingOn=False)
+fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode()
+for name, value in {settings!r}.items():
+    var = byname[name]
+    if var.type == "String":
+        fmu.setString([var.valueReference], [value])
+    elif var.type in ("Integer", "Enumeration"):
+        fmu.setInteger([var.valueReference], [int(value)])
+    elif var.type == "Boolean":
+        fmu.setBoolean([var.valueReference], [value.lower() in ("1", "true")])
+    else:
+        fmu.setReal([var.valueReference], [float(value)])
+fmu.exitInitializationMode()
 def step(k):
     fmu.doStep(currentCommunicationPoint=k * {h!r}, communicationStepSize={h!r})
     fmu.getReal(vr)
@@ -61,18 +80,20 @@ subprocess.run(toggle + ["on", str(os.getpid())], check=True, capture_output=Tru
 for k in range(1, {n} + 1):
     step(k)
 subprocess.run(toggle + ["off", str(os.getpid())], check=True, capture_output=True)
-run.free()
+fmu.terminate()
+fmu.freeInstance()
 """
 
 
-def count(fmu: Path, steps: int, step_s: float, work: Path) -> dict:
+def count(fmu: Path, steps: int, step_s: float, work: Path, settings=None) -> dict:
     """Instructions of `steps` communication steps of `fmu`: total, and inside the nested
     ffi_call (the compiled kernel, called through ctypes from within fmpy's own ctypes call
     of fmi2DoStep)."""
     work.mkdir(parents=True, exist_ok=True)
     script = work / "child.py"
     script.write_text(_CHILD.format(bench=str(ROOT / "bench"), fmu=str(fmu),
-                                    unzip=str(work / "unzip"), h=step_s, n=steps))
+                                    unzip=str(work / "unzip"), h=step_s, n=steps,
+                                    settings=dict(settings or {})))
     out = work / "callgrind.out"
     done = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
                            f"--callgrind-out-file={out}", sys.executable, str(script)],
@@ -98,6 +119,8 @@ def main(argv=None) -> int:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--step-us", type=float, default=100.0)
     parser.add_argument("--no-mass", action="store_true", help="count the ConeFMU only")
+    parser.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
+                        help="ConeFMU parameters, e.g. fidelity=auto tolerance=0.01")
     args = parser.parse_args(argv)
     for tool in ("valgrind", "callgrind_control", "callgrind_annotate"):
         if shutil.which(tool) is None:
@@ -112,7 +135,8 @@ def main(argv=None) -> int:
                            env={**os.environ, "PYTHONPATH": str(ROOT)})
             fmu = tmp / "cone" / "ConeFMU.fmu"
         h = args.step_us * 1e-6
-        cone = count(fmu, args.steps, h, tmp / "run-cone")
+        settings = dict(item.split("=", 1) for item in args.set)
+        cone = count(fmu, args.steps, h, tmp / "run-cone", settings)
         mass = None if args.no_mass else \
             count(bench.build_mass_fmus(tmp / "mass")["mass"], args.steps, h, tmp / "run-mass")
     n = args.steps
@@ -121,10 +145,10 @@ def main(argv=None) -> int:
     if mass is not None:
         per["mass"] = mass["total"] / n
     print(f"instructions per communication step ({n} steps of {args.step_us:g} us, fmpy, "
-          f"callgrind), {fmu}:")
+          f"callgrind), {fmu} {' '.join(args.set)}:")
     for key, value in per.items():
         print(f"  {key:<8}{value:14,.0f}")
-    summary = {"fmu": str(fmu), "steps": n, "per_step": per}
+    summary = {"fmu": str(fmu), "steps": n, "settings": settings, "per_step": per}
     if mass is not None:
         summary["cone_over_mass"] = per["cone"] / per["mass"]
         summary["floor_over_mass"] = (per["kernel"] + per["mass"]) / per["mass"]

@@ -340,7 +340,7 @@ def factor(sv, parts, Kalpha) -> IterationMatrices:
     u = np.ascontiguousarray(u, dtype=float)
     sv_a, adot_, M0_a, g_a, LU, piv, w, den, wt = it.args()
     info = _cdll().radau_factor(N, it.K, extra, sv_a, adot_, M0_a, _checked(Kalpha, (N, N)),
-                              _addr(u), g_a, wt, LU, piv, w, den)
+                                _addr(u), g_a, wt, LU, piv, w, den)
     if info:
         raise ArithmeticError("singular iteration matrix in Radau step")
     return it
@@ -354,7 +354,7 @@ def solve(it: IterationMatrices, k: int, r) -> np.ndarray:
     x = np.empty(it.n)
     sv, adot, M0, g, LU, piv, w, den, wt = it.args()
     _cdll().radau_solve(it.N, it.K, it.extra, k, sv, adot, M0, g, LU, piv, w, den, wt,
-                      _checked(r, x.shape), _addr(x))
+                        _checked(r, x.shape), _addr(x))
     return x
 
 
@@ -406,8 +406,8 @@ def stage_tables(hydro: HydroArrays, gamma: float, a, motion=None) -> StageTable
         e, u, meff = st.addresses(st.MOTION)
         extra = (motion.P_address, motion.mu, e, u, meff if motion.free else None)
     info = _cdll().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
-                              *hydro.tables, float(gamma),
-                              *st.addresses(st.NAMES), *extra)
+                                *hydro.tables, float(gamma),
+                                *st.addresses(st.NAMES), *extra)
     if info:
         raise ArithmeticError("added-mass matrix I + gamma S is not positive definite")
     return st
@@ -489,7 +489,7 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
     if motion is None:
         out = np.empty(8 * N + 2 + N * N)
         _cdll().end_point(N, L + mat, Q + row, dQ + row, f + row, S + mat, hydro.Kalpha,
-                        float(gamma), _checked(y, (2 * N,)), _addr(out))
+                          float(gamma), _checked(y, (2 * N,)), _addr(out))
         num, den = float(out[2 * N]), float(out[2 * N + 1])
         return num, den, out[2 * N + 2:4 * N + 2], (num / den, out[8 * N + 2:].reshape(N, N),
                                                      out[4 * N + 2:6 * N + 2],
@@ -500,8 +500,8 @@ def end_point(st: StageTables, hydro: HydroArrays, gamma, y, motion=None):
     out = np.empty(3 * N + 4 + 3 * n + N * N)
     e, u, meff = st.addresses(st.MOTION)
     _cdll().end_point_motion(N, motion.address(), float(st.a[-1]), L + mat, Q + row, dQ + row,
-                           S + mat, e + row, u + row, meff + 8 * (s - 1), hydro.Kalpha,
-                           float(gamma), _checked(y, (n,)), _addr(out))
+                             S + mat, e + row, u + row, meff + 8 * (s - 1), hydro.Kalpha,
+                             float(gamma), _checked(y, (n,)), _addr(out))
     num, den = float(out[2 * N]), float(out[2 * N + 1])
     o = 2 * N + 4
     slope, uu, g = out[o:o + n], out[o + n:o + 2 * n], out[o + 2 * n:o + 3 * n]
@@ -523,9 +523,9 @@ def stage_rhs(st: StageTables, hydro: HydroArrays, gamma, y, Z, motion=None):
     tabs = _motion_tables(st, motion)
     while True:
         status = _cdll().stage_rhs_at(s, N, hydro.Kalpha, float(gamma), _checked(y, (n,)),
-                                    _checked(Z, (s, n)), *st.addresses(("Q", "dQ", "f", "L")),
-                                    None if motion is None else motion.address(), *tabs,
-                                    _addr(F), _addr(t_need))
+                                      _checked(Z, (s, n)), *st.addresses(("Q", "dQ", "f", "L")),
+                                      None if motion is None else motion.address(), *tabs,
+                                      _addr(F), _addr(t_need))
         if status != -3:
             break
         motion.grow(float(t_need[0]))
