@@ -30,7 +30,8 @@ from .dynamics.motion import ConstantSpeed, Motion, MotionError
 from .dynamics.penetration import penetration
 from .dynamics.rigid import rigid_contact_end, rigid_motion
 from .dynamics.wagner import WagnerBreakdown
-from .integrate import DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options, make_stepper
+from .integrate import (DEFAULT_METHOD, DEFAULT_RTOL, METHODS, Step, check_options,
+                        make_stepper, restartable)
 from .integrate.kernel import OutputKernel
 from .integrate.state_data import (step_from_data, step_to_data, stepper_from_data,
                                    stepper_to_data)
@@ -132,6 +133,12 @@ def _spans(groups, start: int, K: int):
             yield step, t0, t1, i, j
 
 
+def _no_restart(method: str, where: str) -> str:
+    """The error for a method whose stepper cannot start again where a step is cut short."""
+    return (f"method must restart the integration at {where}, which {method!r} cannot: use "
+            f"one of {sorted(m for m in METHODS if restartable(m))}")
+
+
 def _counter(name):
     """The stepper's counter `name` (0 for the closed forms), as a property of the Solver."""
     return property(lambda self: 0 if self.stepper is None else getattr(self.stepper, name),
@@ -188,6 +195,8 @@ class Solver:
                                  "input speed")
             self.method = "closed-form"
             self.t_star = rigid_contact_end(self.motion)        # rigid-cone wetting time
+        elif self.motion.is_input and not restartable(method):
+            raise ValueError(_no_restart(method, "the end of every interval of an input speed"))
         self.step = None                     # the last accepted step (dense output)
         self.t_step_start = self.t_step_end = 0.0    # dimensionless times of the last step
         self.penetration = None
@@ -340,6 +349,9 @@ class Solver:
         (3.20) in the step (`_wetted_radius`), then the first float at or above it with
         t(a*) >= t_end, so that the step covers t_end and the next output there takes no
         further step."""
+        if not restartable(self.method):
+            raise SolverError(_no_restart(self.method, "the speed's last sample, t = "
+                                          f"{t_end * self.cone.T_sc!r} s"))
         time = self.system.time
         a_star, Y = self._wetted_radius(t_end, step, self.t_step_end - t_end,
                                         step.end.t - t_end)

@@ -549,3 +549,25 @@ def test_pieces_grown_one_at_a_time_equal_pieces_given_at_once():
                                          + coef[:, 2] * h**3 / 3 + coef[:, 3] * h**4 / 4)])
     np.testing.assert_allclose(grown.values(breaks[1:])[3], Z[1:], rtol=1e-12)
     assert grown.coef.shape == (n, 4) and len(grown.breaks) == n + 1
+
+
+@pytest.mark.parametrize("method", ["RK45", "paper-rk4"])
+def test_a_method_that_cannot_restart_says_so_where_a_speed_ends_a_step(method):
+    """A speed known only up to some time (an input, the last of a speed's samples) cuts the
+    step that passes it short and starts the integrator again there: a method whose stepper
+    cannot (scipy's, the fixed-step RK4) gets a clear error naming the methods that can, up
+    front for an input and at the last sample otherwise, where it used to crash with a
+    TypeError or NotImplementedError; radau13 runs the same scene."""
+    from model.dynamics.motion import InputSpeed
+    cone = Cone.case1()
+    with pytest.raises(ValueError, match=r"method must restart .*input speed.*'radau13'"):
+        model.Solver(cone, n_modes=8, method=method, motion=InputSpeed())
+    t = np.linspace(0.0, 0.5 * cone.T_sc, 30)           # ends well before t*
+    speed = PrescribedSpeed(t, cone.V * (1 - 0.1 * t / cone.T_sc))
+    solver = model.Solver(cone, n_modes=8, method=method, motion=speed)
+    with pytest.raises(model.SolverError, match=r"last sample, t = .*'radau9'"):
+        solver.advance_to(0.5 * cone.T_sc)
+    assert solver.status == "failed"
+    done = model.Solver(cone, n_modes=8, method="radau13", motion=speed).advance_to(
+        0.5 * cone.T_sc)
+    assert done.stage == 1 and math.isfinite(done.F)

@@ -19,7 +19,7 @@ from .rk4 import RK4
 from .scipy_adapter import SCIPY_METHODS, ScipyStepper
 
 __all__ = ["METHODS", "DEFAULT_METHOD", "DEFAULT_RTOL", "Step", "Stepper", "make_stepper",
-           "check_options", "max_rtol", "RTOL_RANGE", "ATOL_RANGE", "DA_RANGE"]
+           "check_options", "max_rtol", "restartable", "RTOL_RANGE", "ATOL_RANGE", "DA_RANGE"]
 
 DEFAULT_METHOD = "radau13"        # order 13: see radau.py and docs/performance.md
 
@@ -42,6 +42,14 @@ def max_rtol(method: str) -> float:
     """The loosest rtol `method` runs at: a looser one is run at this (RadauIIA); 1.0 where
     there is no such cap."""
     return _RADAU.get(method, {}).get("max_rtol", 1.0)
+
+
+def restartable(method: str) -> bool:
+    """Whether `method`'s stepper can go on from a new start in the middle of a run
+    (Stepper.can_restart): what a speed known only up to some time (an input, the last of
+    a speed's samples) needs where a step passes that time."""
+    cls = METHODS[method]
+    return getattr(cls, "func", cls).can_restart
 
 
 def make_stepper(method: str, system, y0, **options) -> Stepper:

@@ -74,6 +74,7 @@ class Stepper:
     """What every integrator shares: the system, the counters and the saved state."""
 
     _not_state = ("sys",)          # attributes that are not part of the saved state
+    can_restart = False            # restart() goes on from a new (a, y) in the middle of a run
 
     def __init__(self, system, y0):
         self.sys = system
@@ -88,7 +89,7 @@ class Stepper:
         with no memory of the steps before: where the right-hand side changes (an input
         speed's next interval). Returns the Point it goes on from."""
         raise NotImplementedError(f"{type(self).__name__} cannot restart in the middle of the "
-                                  "run (an input speed needs a Radau IIA or scipy method)")
+                                  "run (an input speed needs a Radau IIA method)")
 
     def get_state(self) -> dict:
         return copy.deepcopy({k: v for k, v in self.__dict__.items()

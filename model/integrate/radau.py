@@ -296,6 +296,7 @@ class RadauIIA(Stepper):
     the 3-stage method runs in numpy (backend "numpy"), where its cost was calibrated."""
 
     _not_state = ("sys", "backend", "k")
+    can_restart = True
 
     def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
                  first_step: float = 1e-3, stages: int = 7, max_rtol: float = 1.0,
