@@ -45,6 +45,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
 # The child: one FMU through fmpy, instrumented for steps 1..n (step 0 warms the caches).
+# It sets the parameters itself rather than through conefmu.cosim's _FmpySlave: a process
+# imports a module name once, and importing conefmu there would make the FMU run this tree's
+# copy instead of its own (bench_fmu_step.py's rule), which an A/B of two builds must avoid.
 _CHILD = r"""
 import os, subprocess, sys
 sys.path.insert(0, {bench!r})

@@ -213,10 +213,14 @@ class Solver:
         if self.closed_form or self.stepper is not None or m.t_contact is None \
                 or m.v_contact is None:
             return
-        self.stepper = make_stepper(self.method, self.system,
-                                    self.system.initial_state(m.t_contact, m.v_contact),
-                                    **self._options)
+        self.stepper = self._new_stepper()
         self.t_step_start = self.t_step_end = m.t_contact
+
+    def _new_stepper(self):
+        """A stepper at first contact (the motion's t_contact and v_contact known)."""
+        m = self.motion
+        return make_stepper(self.method, self.system,
+                            self.system.initial_state(m.t_contact, m.v_contact), **self._options)
 
     # ----------------------------------------------------------- counters
     nfev, njev, nsteps, nlu = (_counter(name) for name in ("nfev", "njev", "nsteps", "nlu"))
@@ -719,13 +723,9 @@ class Solver:
                 # solver has, if any, takes the state (an iterating master restores every
                 # step: making a stepper anew cost ~1 ms of a 0.35 ms step)
                 if self._stepper_template is None:
-                    self._stepper_template = make_stepper(
-                        self.method, self.system,
-                        self.system.initial_state(m.t_contact, m.v_contact), **self._options)
+                    self._stepper_template = self._new_stepper()
                 stepper_state = stepper_from_data(self._stepper_template, d["stepper"])
-                stepper = self.stepper or make_stepper(
-                    self.method, self.system,
-                    self.system.initial_state(m.t_contact, m.v_contact), **self._options)
+                stepper = self.stepper or self._new_stepper()
             elif contact:
                 raise ValueError("solver state: no stepper after first contact")
             penetration_stage = keep if keep is not None or pen is None else penetration(

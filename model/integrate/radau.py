@@ -110,11 +110,10 @@ class NumpyBackend:
     def jacobian(self, a, y, end=None):
         return self.sys.jacobian(a, y)
 
-    def end_point(self, a, y):
-        return self.sys.point(a, y)
-
     def point(self, a, y):
         return self.sys.point(a, y)
+
+    end_point = point              # a step's end is a point like any other here
 
     def factor(self, J, h):
         k, eye = self.k, np.eye(len(J))
