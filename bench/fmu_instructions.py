@@ -12,17 +12,25 @@ are not counted. It reports, per communication step:
     kernel      the part inside the compiled kernel (radau_kernel.c: stage tables, the Newton
                 iterations, factorisations, end and output points), called through ctypes,
                 counted inclusive of libffi's nested ffi_call
-    python      cone - kernel: the interpreter, numpy, pythonfmu and fmpy
+    python      cone - kernel: the interpreter, numpy, pythonfmu and fmpy, split into
+      host        fmpy's side, outside the FMU's functions (ctypes arrays of the value
+                  references and values, the status checks): what any FMU with as many
+                  outputs costs the host, whatever it computes
+      fmu         inside fmi2DoStep and fmi2GetReal (the outer ffi_call) but not in the
+                  kernel: pythonfmu, conefmu's plumbing, the solver's Python and numpy
     mass        a whole step of the trivial FMU (bench_fmu_step.py's falling mass on the same
-                plumbing)
+                plumbing), and its host share mass_host
 
 and the ratios cone / mass (the goal's ratio, in instructions) and (kernel + mass) / mass, the
 ratio a ConeFMU would have if it did nothing in Python beyond what the trivial FMU does: a
-floor no plumbing work can go below. Instructions are not time (cache misses, branch
-mispredictions and the C's floating point weigh differently), but they are repeatable to the
-last digit: an A/B of two builds (--fmu, one after the other) needs no interleaving.
+floor no plumbing work can go below; host / mass, what fmpy itself spends on the ConeFMU's
+doStep and its getReal of 53 outputs, against the trivial FMU's whole step, and
+(host + kernel + mass - mass_host) / mass, the floor with that host share counted.
+Instructions are not time (cache misses, branch mispredictions and the C's floating point
+weigh differently), but they are repeatable to the last digit: an A/B of two builds (--fmu,
+one after the other) needs no interleaving.
 
-    python bench/fmu_instructions.py [--fmu ConeFMU.fmu] [--steps 200] [--no-mass]
+    python bench/fmu_instructions.py [--fmu ConeFMU.fmu] [--steps 200] [--skip 0] [--no-mass]
         [--set NAME=VALUE ...]      (ConeFMU parameters, set in initialisation mode)
 
 Needs valgrind (callgrind_control and callgrind_annotate come with it). Takes 2-4 minutes.
@@ -44,7 +52,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
 
-# The child: one FMU through fmpy, instrumented for steps 1..n (step 0 warms the caches).
+# The child: one FMU through fmpy, instrumented for steps skip+1..skip+n (steps 0..skip warm the
+# caches and bring the run to the stage to be counted).
 # It sets the parameters itself rather than through conefmu.cosim's _FmpySlave: a process
 # imports a module name once, and importing conefmu there would make the FMU run this tree's
 # copy instead of its own (bench_fmu_step.py's rule), which an A/B of two builds must avoid.
@@ -77,10 +86,11 @@ fmu.exitInitializationMode()
 def step(k):
     fmu.doStep(currentCommunicationPoint=k * {h!r}, communicationStepSize={h!r})
     fmu.getReal(vr)
-step(0)
+for k in range({skip} + 1):
+    step(k)
 toggle = ["callgrind_control", "-i"]
 subprocess.run(toggle + ["on", str(os.getpid())], check=True, capture_output=True)
-for k in range(1, {n} + 1):
+for k in range({skip} + 1, {skip} + {n} + 1):
     step(k)
 subprocess.run(toggle + ["off", str(os.getpid())], check=True, capture_output=True)
 fmu.terminate()
@@ -88,14 +98,14 @@ fmu.freeInstance()
 """
 
 
-def count(fmu: Path, steps: int, step_s: float, work: Path, settings=None) -> dict:
+def count(fmu: Path, steps: int, step_s: float, work: Path, settings=None, skip: int = 0) -> dict:
     """Instructions of `steps` communication steps of `fmu`: total, and inside the nested
     ffi_call (the compiled kernel, called through ctypes from within fmpy's own ctypes call
     of fmi2DoStep)."""
     work.mkdir(parents=True, exist_ok=True)
     script = work / "child.py"
     script.write_text(_CHILD.format(bench=str(ROOT / "bench"), fmu=str(fmu),
-                                    unzip=str(work / "unzip"), h=step_s, n=steps,
+                                    unzip=str(work / "unzip"), h=step_s, n=steps, skip=skip,
                                     settings=dict(settings or {})))
     out = work / "callgrind.out"
     done = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
@@ -106,8 +116,11 @@ def count(fmu: Path, steps: int, step_s: float, work: Path, settings=None) -> di
     annotate = subprocess.run(["callgrind_annotate", "--inclusive=yes", str(out)],
                               capture_output=True, text=True, check=True).stdout
     total = _number(re.search(r"^\s*([\d,]+) \(100\.0+%\)\s+PROGRAM TOTALS", annotate, re.M))
+    # ffi_call: fmpy's ctypes calls of the FMU's functions; ffi_call'2, the same nested
+    # inside them: the solver's ctypes calls of the kernel
+    outer = re.search(r"^\s*([\d,]+) \([\d.]+%\)\s+\S*:ffi_call \[", annotate, re.M)
     nested = re.search(r"^\s*([\d,]+) \([\d.]+%\)\s+\S*:ffi_call'2 ", annotate, re.M)
-    return {"total": total, "kernel": _number(nested) if nested else 0}
+    return {"total": total, "fmu": _number(outer), "kernel": _number(nested) if nested else 0}
 
 
 def _number(match) -> int:
@@ -121,6 +134,9 @@ def main(argv=None) -> int:
     parser.add_argument("--fmu", help="ConeFMU.fmu (default: build one from this tree)")
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--step-us", type=float, default=100.0)
+    parser.add_argument("--skip", type=int, default=0,
+                        help="communication steps taken before counting (e.g. 200 to count "
+                             "the penetration stage only, which begins at step 117)")
     parser.add_argument("--no-mass", action="store_true", help="count the ConeFMU only")
     parser.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
                         help="ConeFMU parameters, e.g. fidelity=auto tolerance=0.01")
@@ -139,25 +155,35 @@ def main(argv=None) -> int:
             fmu = tmp / "cone" / "ConeFMU.fmu"
         h = args.step_us * 1e-6
         settings = dict(item.split("=", 1) for item in args.set)
-        cone = count(fmu, args.steps, h, tmp / "run-cone", settings)
+        cone = count(fmu, args.steps, h, tmp / "run-cone", settings, args.skip)
         mass = None if args.no_mass else \
-            count(bench.build_mass_fmus(tmp / "mass")["mass"], args.steps, h, tmp / "run-mass")
+            count(bench.build_mass_fmus(tmp / "mass")["mass"], args.steps, h, tmp / "run-mass",
+                  skip=args.skip)
     n = args.steps
     per = {"cone": cone["total"] / n, "kernel": cone["kernel"] / n,
-           "python": (cone["total"] - cone["kernel"]) / n}
+           "python": (cone["total"] - cone["kernel"]) / n,
+           "host": (cone["total"] - cone["fmu"]) / n, "fmu": (cone["fmu"] - cone["kernel"]) / n}
     if mass is not None:
         per["mass"] = mass["total"] / n
-    print(f"instructions per communication step ({n} steps of {args.step_us:g} us, fmpy, "
-          f"callgrind), {fmu} {' '.join(args.set)}:")
+        per["mass_host"] = (mass["total"] - mass["fmu"]) / n
+    print(f"instructions per communication step ({n} steps of {args.step_us:g} us after "
+          f"{args.skip}, fmpy, callgrind), {fmu} {' '.join(args.set)}:")
     for key, value in per.items():
         print(f"  {key:<8}{value:14,.0f}")
-    summary = {"fmu": str(fmu), "steps": n, "settings": settings, "per_step": per}
+    summary = {"fmu": str(fmu), "steps": n, "skip": args.skip, "settings": settings,
+               "per_step": per}
     if mass is not None:
         summary["cone_over_mass"] = per["cone"] / per["mass"]
         summary["floor_over_mass"] = (per["kernel"] + per["mass"]) / per["mass"]
+        summary["host_over_mass"] = per["host"] / per["mass"]
+        summary["floor_with_host_over_mass"] = (
+            per["host"] + per["kernel"] + per["mass"] - per["mass_host"]) / per["mass"]
         print(f"  cone / mass {summary['cone_over_mass']:.1f}; with no Python beyond the "
               f"trivial FMU's: (kernel + mass) / mass = {summary['floor_over_mass']:.1f} "
               "(goal 2)")
+        print(f"  the host's own share of a ConeFMU step (fmpy reading its outputs) / mass = "
+              f"{summary['host_over_mass']:.2f}; with the FMU doing nothing beyond the kernel "
+              f"and the trivial FMU's work: {summary['floor_with_host_over_mass']:.2f}")
     print("SUMMARY " + json.dumps(summary))
     return 0
 
