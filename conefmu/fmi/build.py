@@ -25,14 +25,9 @@ while _conefmu_i < len(_conefmu_sys.path):
 """
 
 
-def build_fmu(
-    script: Union[str, Path],
-    dest: Union[str, Path],
-    packages: Iterable[Union[str, Path]] = (),
-    files: Iterable[Union[str, Path]] = (),
-    exclude: Iterable[str] = (),
-    **options,
-) -> Path:
+def build_fmu(script: Union[str, Path], dest: Union[str, Path],
+              packages: Iterable[Union[str, Path]] = (), files: Iterable[Union[str, Path]] = (),
+              exclude: Iterable[str] = (), **options) -> Path:
     """Build an FMU with pythonfmu, shipping whole Python packages as resources.
 
     ``packages`` are directories copied (without ``__pycache__``) next to the slave

@@ -62,17 +62,12 @@ _EXIT_HOOK_MAX_REGISTRATIONS = 256  # per library; glibc stores 32 handlers per 
 
 class _DlPhdrInfo(ctypes.Structure):
     # Only the leading fields of struct dl_phdr_info are needed.
-    _fields_ = [
-        ("dlpi_addr", ctypes.c_void_p),
-        ("dlpi_name", ctypes.c_char_p),
-        ("dlpi_phdr", ctypes.c_void_p),
-        ("dlpi_phnum", ctypes.c_uint16),
-    ]
+    _fields_ = [("dlpi_addr", ctypes.c_void_p), ("dlpi_name", ctypes.c_char_p),
+                ("dlpi_phdr", ctypes.c_void_p), ("dlpi_phnum", ctypes.c_uint16)]
 
 
-_DL_ITERATE_CB = ctypes.CFUNCTYPE(
-    ctypes.c_int, ctypes.POINTER(_DlPhdrInfo), ctypes.c_size_t, ctypes.c_void_p
-)
+_DL_ITERATE_CB = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.POINTER(_DlPhdrInfo), ctypes.c_size_t,
+                                  ctypes.c_void_p)
 
 
 def _loaded_objects() -> list:
@@ -160,8 +155,7 @@ def _register_finalizers(all_libraries: bool) -> int:
     of them, or (all_libraries False) those not registered yet."""
     libc = ctypes.CDLL(None)
     cxa_atexit = libc.__cxa_atexit  # atexit() itself is not exported by glibc
-    cxa_atexit.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    cxa_atexit.restype = ctypes.c_int
+    cxa_atexit.argtypes, cxa_atexit.restype = [ctypes.c_void_p] * 3, ctypes.c_int
     registered = 0
     for name in _mapped_pythonfmu_libraries():
         lib, count = _exit_hook_pinned.get(name, (None, 0))
@@ -190,9 +184,8 @@ def install_exit_workaround(new_library: bool = False) -> bool:
     global _exit_hook_installed, _exit_hook_modules
     if len(sys.modules) == _exit_hook_modules and not new_library:
         return _exit_hook_installed
-    if os.environ.get("CONEFMU_NO_EXIT_WORKAROUND", "") not in ("", "0") or not (
-        sys.platform.startswith("linux")
-    ):
+    if os.environ.get("CONEFMU_NO_EXIT_WORKAROUND", "") not in ("", "0") or \
+            not sys.platform.startswith("linux"):
         _exit_hook_modules = len(sys.modules)
         return False
     with _exit_hook_lock:

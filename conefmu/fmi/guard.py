@@ -9,7 +9,6 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
-import sys
 import traceback
 from typing import Callable, Optional
 
@@ -37,7 +36,6 @@ class StepDiscard(Exception):
     """Raise from :meth:`FmiSlave.step` to reject the step: the host sees fmi2Discard."""
 
 
-
 # FMI 2.0 co-simulation states tracked by FmiSlave (fig. 4.2 of the standard, without the
 # error/fatal states: after fmi2Fatal the standard allows no call but fmi2FreeInstance).
 INSTANTIATED = "instantiated"
@@ -48,28 +46,11 @@ _PHASES = (INSTANTIATED, INITIALIZATION_MODE, STEP_COMPLETE, TERMINATED)
 
 # pythonfmu entry points called by the C++ wrapper.  They are implemented (and guarded)
 # here once; subclasses implement the hooks instead.
-ENTRY_POINTS = frozenset(
-    {
-        "setup_experiment",
-        "enter_initialization_mode",
-        "exit_initialization_mode",
-        "do_step",
-        "terminate",
-        "get_integer",
-        "get_real",
-        "get_boolean",
-        "get_string",
-        "set_integer",
-        "set_real",
-        "set_boolean",
-        "set_string",
-        "_get_fmu_state",
-        "_set_fmu_state",
-        "_fmu_state_to_bytes",
-        "_fmu_state_from_bytes",
-        "_get_log_queue",
-    }
-)
+ENTRY_POINTS = frozenset((
+    "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
+    "terminate", "get_integer", "get_real", "get_boolean", "get_string", "set_integer",
+    "set_real", "set_boolean", "set_string", "_get_fmu_state", "_set_fmu_state",
+    "_fmu_state_to_bytes", "_fmu_state_from_bytes", "_get_log_queue"))
 
 _py_incref = ctypes.pythonapi.Py_IncRef
 _py_incref.argtypes, _py_incref.restype = [ctypes.py_object], None
@@ -78,13 +59,8 @@ _py_incref.argtypes, _py_incref.restype = [ctypes.py_object], None
 class GuardMixin:
     """pythonfmu's entry points, each run under `_guard` and the FMI 2.0 state machine."""
 
-    def log(
-        self,
-        msg: str,
-        status: Fmi2Status = Fmi2Status.ok,
-        category: Optional[str] = None,
-        debug=None,
-    ):
+    def log(self, msg: str, status: Fmi2Status = Fmi2Status.ok,
+            category: Optional[str] = None, debug=None):
         """pythonfmu's log with ``%`` escaped (the text is used as a printf format)."""
         super().log(str(msg).replace("%", "%%"), status, category)
 
@@ -105,7 +81,6 @@ class GuardMixin:
         # handle_py_exception (see module docstring); fmi2FreeInstance does the last one.
         for obj in (type(self), self, self.log_queue):
             _py_incref(obj)
-        self._failures += 1
 
     def _guard(self, phase: str, fn: Callable, *args):
         outer = getattr(_calling, "slave", None)  # a guarded call from inside an FMI call
@@ -117,8 +92,7 @@ class GuardMixin:
             raise
         finally:
             _calling.slave = outer
-            if len(sys.modules) != exit_hook._exit_hook_modules:  # this call imported
-                exit_hook.install_exit_workaround()
+            exit_hook.refresh_exit_hook()               # if this call imported modules
 
     # ---- the FMI 2.0 state machine (pythonfmu's C++ side has none) --------------------
 
@@ -146,21 +120,17 @@ class GuardMixin:
                 raise SlaveError(f"{call}: no variable has value reference {vr}")
             causality, variability = var.causality, var.variability
             what = f"{causality.name} '{var.name}'"
-            if (
-                causality not in (Fmi2Causality.parameter, Fmi2Causality.input)
-                or variability is Fmi2Variability.constant
-                or var.setter is None
-            ):
+            if causality not in (Fmi2Causality.parameter, Fmi2Causality.input) \
+                    or variability is Fmi2Variability.constant or var.setter is None:
                 raise SlaveError(f"{call}: {what} cannot be set (not a parameter or input)")
             if phase == TERMINATED:
                 raise SlaveError(f"{call}: {what} cannot be set after fmi2Terminate")
             fixed = variability in (None, Fmi2Variability.fixed)
             if phase == STEP_COMPLETE and causality is Fmi2Causality.parameter and fixed:
-                raise SlaveError(
-                    f"{call}: {what} has variability fixed and cannot be set after "
-                    "initialisation (FMI 2.0: only before fmi2ExitInitializationMode); "
-                    "use fmi2Reset to start over with new parameters"
-                )
+                raise SlaveError(f"{call}: {what} has variability fixed and cannot be set after "
+                                 "initialisation (FMI 2.0: only before "
+                                 "fmi2ExitInitializationMode); use fmi2Reset to start over "
+                                 "with new parameters")
 
     # ---- pythonfmu entry points (do not override) ------------------------------------
 
@@ -188,12 +158,8 @@ class GuardMixin:
 
     def exit_initialization_mode(self):
         _keep_thread_state()
-        self._guard(
-            "exit_initialization_mode",
-            self._require_phase,
-            "fmi2ExitInitializationMode",
-            INITIALIZATION_MODE,
-        )
+        self._guard("exit_initialization_mode", self._require_phase,
+                    "fmi2ExitInitializationMode", INITIALIZATION_MODE)
         outer = getattr(_calling, "slave", None)
         _calling.slave = self
         try:
@@ -207,11 +173,8 @@ class GuardMixin:
                 self._fail("exit_initialization_mode", exc)
                 raise
             self._init_error = f"initialization failed: {exc}"
-            self.log(
-                f"exit_initialization_mode failed (deferred to do_step: this host would end "
-                f"the process): {exc}",
-                Fmi2Status.error,
-            )
+            self.log(f"exit_initialization_mode failed (deferred to do_step: this host would "
+                     f"end the process): {exc}", Fmi2Status.error)
         finally:
             _calling.slave = outer
             exit_hook.refresh_exit_hook()  # the table build imports scipy.optimize/integrate
@@ -221,18 +184,12 @@ class GuardMixin:
         # pythonfmu maps the return value: truthy -> fmi2OK, falsy -> fmi2Discard.
         _keep_thread_state()
         if self._fmi_phase != STEP_COMPLETE:
-            self._guard(
-                f"do_step(t={current_time!r}, dt={step_size!r})",
-                self._require_phase,
-                "fmi2DoStep",
-                STEP_COMPLETE,
-            )
+            self._guard(f"do_step(t={current_time!r}, dt={step_size!r})", self._require_phase,
+                        "fmi2DoStep", STEP_COMPLETE)
         if self._init_error is not None:
             # Status error, not discard: libcosim shows discard messages at debug level only.
-            self.log(
-                f"do_step(t={current_time!r}, dt={step_size!r}) discarded: {self._init_error}",
-                Fmi2Status.error,
-            )
+            self.log(f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
+                     f"{self._init_error}", Fmi2Status.error)
             return False
         outer = getattr(_calling, "slave", None)
         _calling.slave = self
@@ -246,20 +203,15 @@ class GuardMixin:
         except (StepDiscard, *self.discard_exceptions) as exc:
             # Status warning (libcosim prints discard-status messages at debug level only,
             # warnings at its default level); the category still says what it is.
-            self.log(
-                f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
-                f"{type(exc).__name__}: {exc}",
-                Fmi2Status.warning,
-                "logStatusDiscard",
-            )
+            self.log(f"do_step(t={current_time!r}, dt={step_size!r}) discarded: "
+                     f"{type(exc).__name__}: {exc}", Fmi2Status.warning, "logStatusDiscard")
             return False
         except BaseException as exc:
             self._fail(f"do_step(t={current_time!r}, dt={step_size!r})", exc)
             raise
         finally:
             _calling.slave = outer
-            if len(sys.modules) != exit_hook._exit_hook_modules:
-                exit_hook.install_exit_workaround()
+            exit_hook.refresh_exit_hook()
 
     def _check_outputs_finite(self):
         for var in self.vars.values():
@@ -355,15 +307,10 @@ class GuardMixin:
         names agree (ConeFMU with N_max = 8 and 20)."""
         import hashlib
 
-        text = "\n".join(
-            f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
-            for vr, var in self.vars.items()
-        )
-        return {
-            "class": type(self).__qualname__,
-            "phase": self._fmi_phase,
-            "variables": hashlib.sha256(text.encode()).hexdigest()[:32],
-        }
+        text = "\n".join(f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
+                         for vr, var in self.vars.items())
+        return {"class": type(self).__qualname__, "phase": self._fmi_phase,
+                "variables": hashlib.sha256(text.encode()).hexdigest()[:32]}
 
     def _get_fmu_state(self):
         _keep_thread_state()
@@ -389,9 +336,8 @@ class GuardMixin:
                 owner = meta.get("class")
                 raise SlaveError(f"FMU state belongs to {owner!r}, not {mine['class']!r}")
             if meta.get("variables") != mine["variables"]:
-                raise SlaveError(
-                    "FMU state belongs to another build of this FMU (its variables differ)"
-                )
+                raise SlaveError("FMU state belongs to another build of this FMU (its variables "
+                                 "differ)")
             phase = meta.get("phase")
             if phase not in _PHASES:
                 raise SlaveError(f"FMU state: unknown FMI state {phase!r}")

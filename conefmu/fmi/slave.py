@@ -52,10 +52,9 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         # Overriding an entry point would silently bypass the error guard.
         clash = sorted(ENTRY_POINTS.intersection(vars(cls)))
         if clash:
-            raise TypeError(
-                f"{cls.__name__} overrides pythonfmu entry point(s) {clash}; "
-                "implement the FmiSlave hooks (step, on_exit_initialization, ...) instead"
-            )
+            raise TypeError(f"{cls.__name__} overrides pythonfmu entry point(s) {clash}; "
+                            "implement the FmiSlave hooks (step, on_exit_initialization, ...) "
+                            "instead")
         # An exception in __init__ (i.e. in fmi2Instantiate) happens before the C++ side
         # holds the log queue, so the host only gets "unknown error": stderr is the one
         # channel left.  Keep __init__ to variable declarations; build models later.
@@ -86,7 +85,6 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         if getattr(type(self), "default_experiment", None) is not None:
             self.default_experiment = type(self).default_experiment
         self._fmi_meta: Dict[str, Dict[str, Any]] = {}
-        self._failures = 0
         self._init_error: Optional[str] = None  # set by the "defer" init_error_policy
         self._fmi_phase = INSTANTIATED  # FMI 2.0 co-simulation state, see _require_phase
         self.experiment_start = 0.0  # [s], from fmi2SetupExperiment (before its hook)
@@ -100,8 +98,6 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         install_exit_workaround(new_library=True)
         route_warnings_to_fmi_logger()
 
-    # ---- variable declaration --------------------------------------------------------
-
     # ---- hooks -----------------------------------------------------------------------
 
     def on_setup_experiment(self, start_time, stop_time, tolerance) -> None:
@@ -109,7 +105,6 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
 
     def on_enter_initialization(self) -> None:
         """Called from fmi2EnterInitializationMode."""
-
 
     def on_exit_initialization(self) -> None:
         """Called from fmi2ExitInitializationMode after :meth:`validate_parameters`."""

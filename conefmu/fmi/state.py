@@ -64,16 +64,8 @@ MAGIC = b"CONEFMU-STATE-2\n"
 OLD_MAGIC = b"CONEFMU-STATE-1\n"
 FORMAT = 2
 _PREFIX = struct.Struct("<16sQQ32s")          # magic, H, P, sha256
-ARRAY_DTYPES = {
-    "<f8": np.dtype("<f8"),
-    "<c16": np.dtype("<c16"),
-    "<i4": np.dtype("<i4"),
-    "<i8": np.dtype("<i8"),
-    "|u1": np.dtype("|u1"),
-    "|b1": np.dtype("|b1"),
-}
-_BY_KIND = {("f", 8): "<f8", ("c", 16): "<c16", ("i", 4): "<i4", ("i", 8): "<i8",
-            ("u", 1): "|u1", ("b", 1): "|b1"}
+ARRAY_DTYPES = {k: np.dtype(k) for k in ("<f8", "<c16", "<i4", "<i8", "|u1", "|b1")}
+_BY_KIND = {(d.kind, d.itemsize): k for k, d in ARRAY_DTYPES.items()}
 MAX_HEADER = 16 << 20          # bytes
 MAX_PAYLOAD = 1 << 30
 MAX_NDIM = 8

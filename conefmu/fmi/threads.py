@@ -46,11 +46,8 @@ class ThreadStates:
         self._kept: Dict[int, tuple] = {}     # address -> (PyThreadState_GetID, native tid)
         self._lock = threading.Lock()
         setting = os.environ.get("CONEFMU_KEEP_THREAD_STATE", "")
-        supported = (
-            sys.platform.startswith("linux")
-            and sys.implementation.name == "cpython"
+        supported = sys.platform.startswith("linux") and sys.implementation.name == "cpython" \
             and sys.version_info[:2] in ((3, 10), (3, 11))
-        )
         self.enabled = setting not in ("0", "false") and (supported or setting == "1")
         self.reclaim = supported
         self.kept_total = 0

@@ -25,28 +25,17 @@ def _enum(enum_cls, value):
     return enum_cls[value]
 
 
-
 class VariablesMixin:
     """declare / parameter / input / output, the range check and the default full state."""
 
-    def declare(
-        self,
-        name: str,
-        causality: _Enumish,
-        *,
-        vtype: type = float,
-        variability: _Enumish = None,
-        initial: _Enumish = None,
-        unit: Optional[str] = None,
-        display_unit: Optional[str] = None,
-        min: Optional[float] = None,  # noqa: A002  (FMI attribute names)
-        max: Optional[float] = None,  # noqa: A002
-        nominal: Optional[float] = None,
-        description: Optional[str] = None,
-        getter: Optional[Callable[[], Any]] = None,
-        setter: Optional[Callable[[Any], None]] = None,
-        slot: Optional[int] = None,
-    ) -> ScalarVariable:
+    def declare(self, name: str, causality: _Enumish, *, vtype: type = float,
+                variability: _Enumish = None, initial: _Enumish = None,
+                unit: Optional[str] = None, display_unit: Optional[str] = None,
+                min: Optional[float] = None, max: Optional[float] = None,  # noqa: A002
+                nominal: Optional[float] = None, description: Optional[str] = None,
+                getter: Optional[Callable[[], Any]] = None,
+                setter: Optional[Callable[[Any], None]] = None,
+                slot: Optional[int] = None) -> ScalarVariable:
         """Register a variable and remember its XML metadata.
 
         ``vtype`` is float/int/bool/str (-> Real/Integer/Boolean/String).  Without a
@@ -83,23 +72,13 @@ class VariablesMixin:
         if min is not None and max is not None and min > max:
             raise ValueError(f"{name}: min > max")
 
-        var = var_cls(
-            name,
-            causality=_enum(Fmi2Causality, causality),
-            variability=_enum(Fmi2Variability, variability),
-            initial=_enum(Fmi2Initial, initial),
-            description=description,
-            getter=getter,
-            setter=setter,
-        )
+        var = var_cls(name, causality=_enum(Fmi2Causality, causality),
+                      variability=_enum(Fmi2Variability, variability),
+                      initial=_enum(Fmi2Initial, initial), description=description,
+                      getter=getter, setter=setter)
         self.register_variable(var)
-        self._fmi_meta[name] = {
-            "unit": unit,
-            "displayUnit": display_unit,
-            "min": min,
-            "max": max,
-            "nominal": nominal,
-        }
+        self._fmi_meta[name] = {"unit": unit, "displayUnit": display_unit, "min": min,
+                                "max": max, "nominal": nominal}
         return var
 
     def parameter(self, name: str, *, tunable: bool = False, **kw) -> ScalarVariable:
@@ -108,24 +87,24 @@ class VariablesMixin:
 
     def input(self, name: str, **kw) -> ScalarVariable:
         """An input (continuous for Real, discrete otherwise); range-checked at init."""
-        vtype = kw.get("vtype", float)
-        kw.setdefault("variability", "continuous" if vtype is float else "discrete")
-        return self.declare(name, "input", **kw)
+        return self._signal(name, "input", kw)
 
     def output(self, name: str, **kw) -> ScalarVariable:
         """An output (continuous for Real, discrete otherwise; initial calculated)."""
-        vtype = kw.get("vtype", float)
-        kw.setdefault("variability", "continuous" if vtype is float else "discrete")
-        return self.declare(name, "output", **kw)
+        return self._signal(name, "output", kw)
+
+    def _signal(self, name: str, causality: str, kw: dict) -> ScalarVariable:
+        kw.setdefault("variability", "continuous" if kw.get("vtype", float) is float
+                      else "discrete")
+        return self.declare(name, causality, **kw)
 
     def publish(self, values) -> None:
         """Set ``output_values`` (all slots at once) from a sequence or a 1-D array of
         floats of the same length."""
         new = values.tolist() if hasattr(values, "tolist") else [float(v) for v in values]
         if len(new) != len(self.output_values):
-            raise ValueError(
-                f"publish: {len(new)} values for {len(self.output_values)} output slots"
-            )
+            raise ValueError(f"publish: {len(new)} values for {len(self.output_values)} "
+                             "output slots")
         self.output_values[:] = new
 
     def calculated_parameter(self, name: str, **kw) -> ScalarVariable:
@@ -155,10 +134,8 @@ class VariablesMixin:
             if (lo is not None and value < lo) or (hi is not None and value > hi):
                 rng = f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
                 what = f" ({var.description})" if var.description else ""
-                raise SlaveError(
-                    f"{var.causality.name} '{var.name}'{what} = {value!r}{unit} "
-                    f"is outside its range {rng}{unit}"
-                )
+                raise SlaveError(f"{var.causality.name} '{var.name}'{what} = {value!r}{unit} "
+                                 f"is outside its range {rng}{unit}")
 
     def get_full_state(self) -> Dict[str, Any]:
         """Everything needed to resume from here, as plain data: dicts with string keys,
@@ -190,15 +167,12 @@ class VariablesMixin:
         for name, value in variables.items():
             var = by_name[name]
             if not _value_fits(var, value):
-                raise SlaveError(
-                    f"FMU state: {type(var).__name__} variable '{name}' cannot be {value!r}"
-                )
+                raise SlaveError(f"FMU state: {type(var).__name__} variable '{name}' cannot be "
+                                 f"{value!r}")
             if var.setter is not None:
                 checked.append((var, value))
         for var, value in checked:
             var.setter(value)
-
-    # ---- logging ---------------------------------------------------------------------
 
 
 def _value_fits(var: ScalarVariable, value) -> bool:

@@ -14,7 +14,6 @@ from pythonfmu.variables import ScalarVariable
 __all__ = ["UnitDef", "UNITS", "XmlMixin"]
 
 
-
 @dataclass(frozen=True)
 class UnitDef:
     """An FMI 2.0 ``<Unit>``: SI base-unit exponents and optional display units.
@@ -47,7 +46,6 @@ UNITS: Dict[str, UnitDef] = {
     "J": UnitDef({"kg": 1, "m": 2, "s": -2}),
 }
 _BASE_UNIT_ATTRS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
-
 
 
 def _xml_float(x: float) -> str:
@@ -90,9 +88,8 @@ class XmlMixin:
             for key in ("min", "max", "nominal"):
                 if meta[key] is not None:
                     value = meta[key]
-                    type_elem.set(
-                        key, _xml_float(value) if type_elem.tag == "Real" else str(int(value))
-                    )
+                    type_elem.set(key, _xml_float(value) if type_elem.tag == "Real"
+                                  else str(int(value)))
             if meta["unit"] is not None and meta["unit"] not in used_units:
                 used_units.append(meta["unit"])
 
@@ -102,11 +99,8 @@ class XmlMixin:
             for name in used_units:
                 udef = units[name]
                 unit_elem = SubElement(unit_defs, "Unit", name=name)
-                SubElement(
-                    unit_elem,
-                    "BaseUnit",
-                    {k: str(udef.base[k]) for k in _BASE_UNIT_ATTRS if udef.base.get(k)},
-                )
+                SubElement(unit_elem, "BaseUnit",
+                           {k: str(udef.base[k]) for k in _BASE_UNIT_ATTRS if udef.base.get(k)})
                 for dname, spec in udef.display.items():
                     factor, offset = spec if isinstance(spec, tuple) else (spec, 0.0)
                     attrs = {"name": dname, "factor": _xml_float(factor)}
@@ -121,14 +115,10 @@ class XmlMixin:
         # "dependencies" attribute = depends on all knowns, which is always correct.
         structure = root.find("ModelStructure")
         initial_unknowns = [
-            index
-            for index, var in enumerate(self.vars.values(), start=1)
+            index for index, var in enumerate(self.vars.values(), start=1)
             if var.causality is Fmi2Causality.calculatedParameter
-            or (
-                var.causality is Fmi2Causality.output
-                and _effective_initial(var) is not Fmi2Initial.exact
-            )
-        ]
+            or (var.causality is Fmi2Causality.output
+                and _effective_initial(var) is not Fmi2Initial.exact)]
         if initial_unknowns:
             node = SubElement(structure, "InitialUnknowns")
             for index in initial_unknowns:
@@ -140,7 +130,6 @@ def _effective_initial(var: ScalarVariable) -> Fmi2Initial:
     # FMI 2.0 default of `initial` for outputs: exact if constant, else calculated.
     if var.initial is not None:
         return var.initial
-    return (
-        Fmi2Initial.exact if var.variability is Fmi2Variability.constant else Fmi2Initial.calculated
-    )
+    return Fmi2Initial.exact if var.variability is Fmi2Variability.constant else \
+        Fmi2Initial.calculated
 
