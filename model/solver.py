@@ -71,9 +71,6 @@ class States(Sequence):
     (loads.momentum: M V + P_fe changes by the weight M g alone, (M34)), with P the modes'
     moments int psi_n r dr (M18)."""
 
-    FIELDS = ("t", "stage", "a", "adot", "b", "bdot", "bddot", "F", "B_sing", "V", "z", "acc",
-              "m_added", "m_interface", "P_fe")
-
     def __init__(self, cone: Cone, gamma: float, dimless: dict, P: np.ndarray):
         d = self.dimless = dimless
         T_sc, R, V = cone.T_sc, cone.R, cone.V
@@ -515,10 +512,8 @@ class Solver:
             steps.append(step)
             ends.append((step.a0, step.a1, t0, t1))
         d = self._output.states(tau, steps, ends, step_of)
-        return {"stage": np.ones(K, dtype=int), "t": tau, "a": d["a"], "adot": d["adot"],
-                "b": d["b"], "bdot": d["bdot"], "bddot": d["bddot"], "f": d["f"],
-                "B": d["B"], "K_alpha_b": d["K_alpha_b"], "v": d["v"], "vdot": d["vdot"],
-                "z": d["z"], "eu": d["eu"]}
+        del d["num"], d["y"]                     # the kernel's extras: the numpy path's keys
+        return {"stage": np.ones(K, dtype=int), "t": tau, **d}
 
     def _eu_wet(self) -> float:
         """e.M^-1 e at a = 1 (M41), the same at every time of the penetration stage."""

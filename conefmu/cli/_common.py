@@ -67,8 +67,6 @@ def positive_int(text: str) -> int:
     return value
 
 
-
-
 def show_warning(message, category, filename, lineno, file=None, line=None):
     """warnings.showwarning for the CLI: the model's warnings without a traceback line."""
     print(f"conefmu: warning: {message}", file=sys.stderr)

@@ -186,8 +186,6 @@ def _grid(args, base):
             axes[name] = names
         else:
             axes[name] = parse_values(text, _FLAGS[name])
-    if "material" in axes and {"E", "rho_s", "nu"} & set(axes):
-        raise CliError("give --material or --E/--rho-s/--nu, not both")
     scenes = ms.scene_grid(axes, base)
     swept = [(n, v) for n, v in axes.items() if len(v) > 1]
     return scenes, swept
@@ -254,10 +252,6 @@ def read_scenes(path, base: ms.DesignScene):
 
 
 # ---------------------------------------------------------------------------- tables
-def _header(name: str, unit: str) -> str:
-    return f"{name} [{unit}]" if unit else name
-
-
 def _text(value) -> str:
     if value is None:
         return ""
@@ -288,7 +282,7 @@ def write_table(rows, path) -> Path:
     else:
         with open(tmp, "w", newline="", encoding="utf-8") as fh:
             writer = csv.writer(fh)
-            writer.writerow([_header(n, u) for n, _, u, _ in ms.COLUMNS])
+            writer.writerow([f"{n} [{u}]" if u else n for n, _, u, _ in ms.COLUMNS])
             for r in rows:
                 writer.writerow([_text(r.get(n)) for n in ms.COLUMN_NAMES])
     os.replace(tmp, path)

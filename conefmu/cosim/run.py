@@ -95,7 +95,6 @@ CONE_NAMES = _CONE_OUT + tuple(f"gauge{k}.eps_{s}" for k in range(1, 5) for s in
 BODY_NAMES = ("V", "z", "acc")
 
 
-
 def free_drop_errors(run: CoupledRun, cone, mass: float, z0: float, n_modes: int = 12,
                      window: float = 2e-5) -> dict:
     """The largest errors of a coupled run against the monolithic model.FreeDrop of `cone`
@@ -475,8 +474,7 @@ class FmuCone:
     V_in, V_end) sets V_in, V_in_end and steps (StepDiscarded if the FMU discards it);
     `out` holds its outputs after the step."""
 
-    OUT = ("F", "P_fe", "m_added", "F_rest", "Pdot_e", "a") + tuple(
-        f"gauge{k}.eps_{s}" for k in range(1, 5) for s in STRAINS)
+    OUT = ("F", "P_fe") + CONE_NAMES[1:]
 
     def __init__(self, slave: _FmpySlave):
         self.slave = slave

@@ -309,13 +309,6 @@ def write_examples(folder) -> list[Path]:
     return paths
 
 
-def copy_model_descriptions(folder) -> None:
-    """The OSP model descriptions into folder (where libcosim looks: beside the FMUs)."""
-    for which, name in (("cone", "ConeFMU"), ("body", "DropBody")):
-        (Path(folder) / f"{name}_OspModelDescription.xml").write_text(
-            osp_model_description(which))
-
-
 def fmus_into(folder, cone_fmu, body_fmu) -> tuple[Path, Path]:
     """Copy the FMUs into folder under the names the system files use."""
     folder = Path(folder)

@@ -108,9 +108,7 @@ class WorkerPool(Executor):
         self._ctx = multiprocessing.get_context(context)
         self._initializer, self._initargs = initializer, tuple(initargs)
         self._env = dict(WORKER_ENV if env is None else env)
-        self._n = max_workers
         self._tasks: collections.deque = collections.deque()
-        self._futures: dict = {}
         self._ids = itertools.count()
         self._lock = threading.RLock()
         self._wake_r, self._wake_w = self._ctx.Pipe(duplex=False)
@@ -299,11 +297,9 @@ class WorkerPool(Executor):
                         while not w.conn.closed and w.conn.poll():   # a result sent before
                             if not self._receive(w):                  # the exit counts
                                 break
-                        if not w.process.is_alive() or w.conn.closed:
-                            self._bury(w)
-                        else:
+                        if w.process.is_alive() and not w.conn.closed:
                             w.process.kill()
-                            self._bury(w)
+                        self._bury(w)
         # shut down: tell the workers to stop and wait for them
         for w in list(self._workers):
             try:

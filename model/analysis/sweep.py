@@ -327,8 +327,6 @@ class DesignScene:
         return {"scene_id": self.scene_id, **dataclasses.asdict(self)}
 
 
-
-
 _INPUT_COLUMNS = tuple(
     # (name, type, unit, meaning), in the order of DesignScene's fields: the cone's inputs
     # (model.core.cone.INPUTS, beta in degrees), then the scene's own

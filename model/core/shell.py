@@ -15,7 +15,7 @@ import numpy as np
 from .modes import PlateModes
 from .quadrature import gauss_legendre
 
-__all__ = ["stiffness_T", "stiffness_D", "ModeIntegrals"]
+__all__ = ["stiffness_T", "ModeIntegrals"]
 
 
 def _cumulative_matrix(order: int):
@@ -31,11 +31,6 @@ def _cumulative_matrix(order: int):
         c[k] = 1.0
         integrals[:, k] = L.legval(s, L.legint(c, lbnd=-1.0))
     return s, w, integrals @ coef_of_values
-
-
-def stiffness_D(modes: PlateModes) -> np.ndarray:
-    """D = diag(lambda_n^4) of (3.19)."""
-    return np.diag(modes.lam**4)
 
 
 def stiffness_T(modes: PlateModes, nu: float, order: int = 20) -> np.ndarray:

@@ -13,7 +13,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["fields", "real", "reals", "optional_real", "count", "text", "flag", "array"]
+__all__ = ["fields", "real", "reals", "optional_real", "count", "text", "array"]
 
 
 def fields(what: str, data, names) -> dict:
@@ -76,12 +76,6 @@ def text(what: str, x, choices=None) -> str:
     if choices is not None and x not in choices:
         raise ValueError(f"{what} = {x!r} is not one of {', '.join(map(repr, choices))}")
     return x
-
-
-def flag(what: str, x) -> bool:
-    if not isinstance(x, (bool, np.bool_)):
-        raise TypeError(f"{what}: expected a bool, got {type(x).__name__}")
-    return bool(x)
 
 
 _ITEMSIZE = {"f": (8,), "c": (16,), "i": (4, 8), "u": (1,), "b": (1,)}

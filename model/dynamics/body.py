@@ -81,11 +81,6 @@ class RigidBody:
         Fr = F if F_rest is None else _finite("F_rest", F_rest, "a force in N")
         return Fr, m
 
-    def acceleration(self, F: float, m_added: float = 0.0, F_rest: float | None = None):
-        """dV/dt for the inputs F, m_added, F_rest (F_rest = F if None) [m/s2]."""
-        Fr, m = self._inputs(F, m_added, F_rest)
-        return (self.mass * self.g - Fr) / (self.mass + m)
-
     def step(self, t: float, dt: float, F: float, m_added: float = 0.0,
              F_rest: float | None = None) -> None:
         """Advance from t (which must be self.t) to t + dt with the inputs at t."""

@@ -342,6 +342,15 @@ class Pieces:
         return self.Z_breaks[i] + s * (c0 + s * (c1 / 2 + s * (c2 / 3 + s * c3 / 4)))
 
 
+def depth_root(Z, target, lo, hi) -> float:
+    """The end hi of the bracket [lo, hi] of Z(t) = target after 200 bisections (Z
+    increasing): the first time the depth Z reaches the target, to the last bit."""
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if Z(mid) < target else (lo, mid)
+    return hi
+
+
 class BoundMotion:
     """A motion in the paper's scales for one cone (see the module docstring). Attributes:
     kind, z0 (the vertex's initial height / (R sin beta)), t_contact, v_contact, mu, G, gs
@@ -469,15 +478,8 @@ class BoundMotion:
         p = self.pieces
         if float(p.values(p.end)[3]) < self.z0:
             return
-        lo, hi = p.breaks[0], p.end
-        for _ in range(200):
-            mid = 0.5 * (lo + hi)
-            if float(p.values(mid)[3]) < self.z0:
-                lo = mid
-            else:
-                hi = mid
-        self.t_contact = hi
-        self._contact_at(hi)
+        self.t_contact = depth_root(lambda t: float(p.values(t)[3]), self.z0, p.breaks[0], p.end)
+        self._contact_at(self.t_contact)
 
     def locate_contact(self):
         """t where the prescribed depth reaches z0 (Z(t) = z0, Z increasing while v > 0)."""
@@ -495,14 +497,7 @@ class BoundMotion:
                         "the prescribed motion does not reach the water surface (z0) "
                         + (f"before its last sample, t = {last * self.scales[0]!r} s"
                            if last < 1e6 else "in 1e6 T_sc"))
-            lo, hi = t, t + step
-            for _ in range(200):
-                mid = 0.5 * (lo + hi)
-                if p.values(mid)[3] < self.z0:
-                    lo = mid
-                else:
-                    hi = mid
-            self.t_contact = hi
+            hi = self.t_contact = depth_root(lambda t: p.values(t)[3], self.z0, t, t + step)
             if hi > self.horizon:
                 raise MotionError(f"the prescribed motion does not reach the water surface "
                                   f"(z0) before its last sample, t = "

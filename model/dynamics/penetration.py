@@ -70,8 +70,11 @@ class Penetration:
         return (self.C0 * c + self.Cdot0 / self.Omega * s,
                 -self.C0 * self.Omega * s + self.Cdot0 * c)
 
+    b_s = 0.0                                         # the static offset (FreeDropPenetration)
+
     def energy(self, b, bdot) -> float:
-        return 0.5 * bdot @ self.M @ bdot + b @ self.K @ b / (2 * self.alpha)
+        db = b - self.b_s
+        return 0.5 * bdot @ self.M @ bdot + db @ self.K @ db / (2 * self.alpha)
 
     def snapshot(self) -> "Penetration":
         """A copy for a saved state: the stage's matrices and arrays are never changed after
@@ -128,10 +131,6 @@ class FreeDropPenetration(Penetration):
         z = self.z_star + self.v_star * tau + self.muG * tau**2 / (2 * mu_a) + \
             k * (b - self.b_star - np.outer(tau, self.bdot_star)) @ e / mu_a
         return v, vdot, z
-
-    def energy(self, b, bdot) -> float:
-        db = b - self.b_s
-        return 0.5 * bdot @ self.M @ bdot + db @ self.K @ db / (2 * self.alpha)
 
 
 class PrescribedPenetration(Penetration):

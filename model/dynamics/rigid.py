@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from . import loads
+from .motion import depth_root
 
 __all__ = ["rigid_motion", "rigid_contact_end"]
 
@@ -97,10 +98,4 @@ def rigid_contact_end(motion) -> float:
         lo, hi = hi, hi + (hi - lo) * 2
         if hi > 1e6:
             raise ArithmeticError("the prescribed motion never wets the whole cone")
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if float(motion.speed(mid)[3]) < target:
-            lo = mid
-        else:
-            hi = mid
-    return hi
+    return depth_root(lambda t: float(motion.speed(t)[3]), target, lo, hi)

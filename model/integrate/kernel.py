@@ -54,7 +54,6 @@ _state: dict = {}
 # (C-contiguous, of the right dtype and shape) or check it before taking its address.
 _p, _i, _d = ctypes.c_void_p, ctypes.c_int, ctypes.c_double
 
-
 _addressof, _from_buffer = ctypes.addressof, ctypes.c_char.from_buffer
 
 
@@ -76,15 +75,9 @@ def _checked(x, shape):
 
 
 def _compilers():
-    env = os.environ.get("CC")
-    names = [env] if env else []
-    names += ["cc", "gcc", "clang"]
-    seen = []
-    for name in names:
-        path = shutil.which(name)
-        if path and path not in seen:
-            seen.append(path)
-    return seen
+    """The paths of $CC, cc, gcc and clang that exist, in that order, each once."""
+    names = filter(None, (os.environ.get("CC"), "cc", "gcc", "clang"))
+    return list(dict.fromkeys(p for p in map(shutil.which, names) if p))
 
 
 def _build(target: Path) -> Path | None:
@@ -400,14 +393,10 @@ def stage_tables(hydro: HydroArrays, gamma: float, a, motion=None) -> StageTable
     ImpactSystem.tables_at gives M^-1; with a motion (MotionArrays) also e, u and m_eff."""
     a = np.array(a, dtype=float)
     st = StageTables(a, hydro.N, motion is not None)
-    if motion is None:
-        extra = (None, 0.0, None, None, None)
-    else:
-        e, u, meff = st.addresses(st.MOTION)
-        extra = (motion.P_address, motion.mu, e, u, meff if motion.free else None)
+    P_mu = (None, 0.0) if motion is None else (motion.P_address, motion.mu)
     info = _cdll().stage_tables(st.s, hydro.N, hydro.P, hydro.order, hydro.G, _addr(a),
-                                *hydro.tables, float(gamma),
-                                *st.addresses(st.NAMES), *extra)
+                                *hydro.tables, float(gamma), *st.addresses(st.NAMES), *P_mu,
+                                *_motion_tables(st, motion))
     if info:
         raise ArithmeticError("added-mass matrix I + gamma S is not positive definite")
     return st

@@ -31,29 +31,9 @@ class ScipyStepper(Stepper):
     def _rhs(self, a, y):
         return self.sys.rhs(np.array([a]), np.asarray(y)[None])[0]
 
-    @property
-    def nfev(self):
-        return self.solver.nfev
-
-    @nfev.setter
-    def nfev(self, value):
-        pass                              # counted by scipy
-
-    @property
-    def njev(self):
-        return self.solver.njev
-
-    @njev.setter
-    def njev(self, value):
-        pass
-
-    @property
-    def nlu(self):
-        return getattr(self.solver, "nlu", 0)
-
-    @nlu.setter
-    def nlu(self, value):
-        pass
+    # the counters are scipy's (Stepper.__init__ sets them to 0: ignored)
+    nfev, njev, nlu = (property(lambda self, n=n: getattr(self.solver, n, 0),
+                                lambda self, value: None) for n in ("nfev", "njev", "nlu"))
 
     def get_state(self) -> dict:
         # scipy's solver holds the system in its closures, so the deep copy copies the system
