@@ -80,14 +80,15 @@ class States(Sequence):
         self.b, self.bdot, self.bddot = d["b"] * cone.w_scale, d["bdot"] * V, d["bddot"] * V / T_sc
         self.B_sing = d["B"]
         self.V, self.z, self.acc = d["v"] * V, d["z"] * cone.w_scale, d["vdot"] * V / T_sc
-        wet = (d["stage"] > 0) * cone.rho * R**3
+        rho_R3 = cone.rho * R**3
+        wet = (d["stage"] > 0) * rho_R3
         m_a = loads.added_mass(d["a"])
         self.m_added = m_a * wet
         self.m_interface = (m_a - (2 * math.pi / gamma) * d["eu"]) * wet
         self.F = loads.force(d["a"], d["B"], d["bddot"], d["f"],
-                             None if d.get("moving") is None else d["vdot"]) * cone.F_scale
-        self.P_fe = loads.momentum(d["a"], d["v"], d["bdot"], d["f"], P, gamma) * \
-            (cone.rho * R**3 * V)
+                             None if d.get("moving") is None else d["vdot"], m_a) * cone.F_scale
+        self.P_fe = loads.momentum(d["a"], d["v"], d["bdot"], d["f"], P, gamma, m_a) * \
+            (rho_R3 * V)
 
     def __len__(self):
         return len(self.t)
@@ -96,27 +97,27 @@ class States(Sequence):
         if isinstance(i, slice):
             raise TypeError("States are indexed by position, one Snapshot at a time")
         s = Snapshot()
-        s.t, s.a, s.adot, s.F = float(self.t[i]), float(self.a[i]), float(self.adot[i]), \
-            float(self.F[i])
-        s.stage, s.B_sing = int(self.stage[i]), float(self.B_sing[i])
+        # x.item(i): the Python number in one call (float(x[i]) makes a numpy scalar first)
+        s.t, s.a, s.adot, s.F = self.t.item(i), self.a.item(i), self.adot.item(i), \
+            self.F.item(i)
+        s.stage, s.B_sing = int(self.stage.item(i)), self.B_sing.item(i)
         s.b, s.bdot, s.bddot = self.b[i], self.bdot[i], self.bddot[i]
-        s.V, s.z, s.acc, s.m_added = float(self.V[i]), float(self.z[i]), float(self.acc[i]), \
-            float(self.m_added[i])
-        s.m_interface, s.P_fe = float(self.m_interface[i]), float(self.P_fe[i])
+        s.V, s.z, s.acc, s.m_added = self.V.item(i), self.z.item(i), self.acc.item(i), \
+            self.m_added.item(i)
+        s.m_interface, s.P_fe = self.m_interface.item(i), self.P_fe.item(i)
         d = self.dimless
-        s.dimless = {"t": float(d["t"][i]), "a": float(d["a"][i]), "adot": float(d["adot"][i]),
+        s.dimless = {"t": d["t"].item(i), "a": d["a"].item(i), "adot": d["adot"].item(i),
                      "b": d["b"][i], "bdot": d["bdot"][i], "bddot": d["bddot"][i],
-                     "B": float(d["B"][i]), "K_alpha_b": d["K_alpha_b"][i], "gamma": self.gamma}
+                     "B": d["B"].item(i), "K_alpha_b": d["K_alpha_b"][i], "gamma": self.gamma}
         return s
 
     @staticmethod
     def join(parts: list, cone: Cone, gamma: float, moving: bool, P: np.ndarray) -> "States":
         """The states of consecutive pieces (dicts of dimensionless arrays) as one."""
-        keys = [k for k in parts[0] if k != "moving"]
         if len(parts) == 1:                 # one output time (an FMU step): nothing to join
-            d = {k: parts[0][k] for k in keys}
+            d = dict(parts[0])
         else:
-            d = {k: np.concatenate([p[k] for p in parts]) for k in keys}
+            d = {k: np.concatenate([p[k] for p in parts]) for k in parts[0] if k != "moving"}
         d["moving"] = True if moving else None
         return States(cone, gamma, d, P)
 
@@ -295,8 +296,9 @@ class Solver:
             if self.penetration is not None:
                 break
         parts = [self._air_states(tau[:i0])] if i0 else []
-        parts += [self._impact_states(tau[i0:i][c], groups, i0 + c.start)
-                  for c in self._chunks(i - i0)]
+        if i > i0:
+            parts += [self._impact_states(tau[i0:i][c], groups, i0 + c.start)
+                      for c in self._chunks(i - i0)]
         parts += [self._penetration_states(tau[i:][c]) for c in self._chunks(len(tau) - i)]
         return States.join(parts, self.cone, self.gamma, self.moving, self.system.P)
 
@@ -526,7 +528,7 @@ class Solver:
     def _penetration_states(self, tau: np.ndarray) -> dict:
         K = len(tau)
         b, bdot, bddot = self.penetration.states(tau)
-        v, vdot, z = self.penetration.body(tau)
+        v, vdot, z = self.penetration.body(tau, b, bdot, bddot)
         return {"stage": np.full(K, 2), "t": tau, "a": np.ones(K), "adot": np.zeros(K),
                 "b": b, "bdot": bdot, "bddot": bddot,
                 "f": np.repeat(self.tables.hydro.f1[None], K, axis=0),   # cheaper than a view

@@ -16,6 +16,8 @@ __all__ = ["check_real", "check_positive_int", "check_finite_positive", "real_ar
 def check_real(name: str, value, allowed: str = "") -> float:
     """`value` as a float if it is a real number: int, float, a numpy real scalar or a 0-d real
     array; never a bool (True is not 1 m/s). TypeError naming `name` and `allowed` otherwise."""
+    if type(value) is float:            # the common case, before the slower ABC checks
+        return value
     if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
         return float(value)
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):

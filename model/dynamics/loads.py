@@ -29,11 +29,11 @@ def singular_coefficient(a, adot, num):
     return (2.0 / math.pi) * a * adot * num
 
 
-def force(a, B, bddot, f, vdot=None):
+def force(a, B, bddot, f, vdot=None, m_a=None):
     """F = 2 pi (a B + b'' . f(a)) (+ m_a(a) v' with motion, (M12)): a, B, v' (...), b'' and
-    f (..., N)."""
+    f (..., N); m_a, added_mass(a) if the caller has it."""
     F = 2.0 * math.pi * (a * B + np.add.reduce(bddot * f, axis=-1))   # .sum(-1), no wrapper
-    return F if vdot is None else F + added_mass(a) * vdot
+    return F if vdot is None else F + (added_mass(a) if m_a is None else m_a) * vdot
 
 
 def added_mass(a):
@@ -42,12 +42,13 @@ def added_mass(a):
     return (4.0 / 3.0) * np.asarray(a, dtype=float) ** 3
 
 
-def momentum(a, v, bdot, f, P, gamma: float):
+def momentum(a, v, bdot, f, P, gamma: float, m_a=None):
     """P_f + P_e = m_a(a) v + 2 pi f(a).b' - (2 pi / gamma) P.b' in units of rho R^3 V: the
     water's momentum (M19, F = dP_f/dt by (M12)) and the shell's elastic momentum relative to
-    the frame (M18), downward positive; a, v (...), b', f (..., N), P (N,). With the body's
-    M V it makes the momentum that only gravity changes, (M34)."""
-    return (added_mass(a) * v + 2.0 * math.pi * np.add.reduce(f * bdot, axis=-1)
+    the frame (M18), downward positive; a, v (...), b', f (..., N), P (N,); m_a as in force.
+    With the body's M V it makes the momentum that only gravity changes, (M34)."""
+    return ((added_mass(a) if m_a is None else m_a) * v
+            + 2.0 * math.pi * np.add.reduce(f * bdot, axis=-1)
             - (2.0 * math.pi / gamma) * (bdot @ P))
 
 

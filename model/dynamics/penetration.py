@@ -53,22 +53,32 @@ class Penetration:
         self.z_star = self.t_star if z_star is None else float(z_star)
         self.C0 = self.B.T @ (self.M @ b_star)
         self.Cdot0 = self.B.T @ (self.M @ bdot_star)
+        self._free_vibration()
+
+    def _free_vibration(self):
+        # the constant factors of _modal and states, formed once (the same operations)
+        self._W2, self._C0_Omega = self.Omega**2, -self.C0 * self.Omega
+        self._Cdot0_Omega = self.Cdot0 / self.Omega
 
     def states(self, t):
         """b, b', b'' at the dimensionless times t >= t*, shape (K,) -> three (K, N)."""
         C, Cdot = self._modal((np.asarray(t, dtype=float).reshape(-1) - self.t_star)[:, None])
-        return _B_times(self.B, C), _B_times(self.B, Cdot), -_B_times(self.B, self.Omega**2 * C)
+        K = len(C)
+        # one batch of matrix-vector products for the three (a time's row as by itself)
+        X = _B_times(self.B, np.concatenate((C, Cdot, self._W2 * C)))
+        return X[:K], X[K:2 * K], -X[2 * K:]
 
-    def body(self, t):
-        """v, v', z at the times t (K,): the constant speed."""
+    def body(self, t, b=None, bdot=None, bddot=None):
+        """v, v', z at the times t (K,): the constant speed. (b, b', b'' at t, from
+        `states`, spare a drop's body from computing them again.)"""
         t = np.asarray(t, dtype=float).reshape(-1)
         return np.ones(len(t)), np.zeros(len(t)), self.z_star + (t - self.t_star)
 
     def _modal(self, tau):
         """The wet-mode amplitudes C and C' a time tau after t* (a number, or (K, 1))."""
-        c, s = np.cos(self.Omega * tau), np.sin(self.Omega * tau)
-        return (self.C0 * c + self.Cdot0 / self.Omega * s,
-                -self.C0 * self.Omega * s + self.Cdot0 * c)
+        x = self.Omega * tau
+        c, s = np.cos(x), np.sin(x)
+        return self.C0 * c + self._Cdot0_Omega * s, self._C0_Omega * s + self.Cdot0 * c
 
     b_s = 0.0                                         # the static offset (FreeDropPenetration)
 
@@ -115,16 +125,18 @@ class FreeDropPenetration(Penetration):
         self.b_star, self.bdot_star = np.array(b_star), np.array(bdot_star)
         self.C0 = self.B.T @ (self.M @ (self.b_star - self.b_s))
         self.Cdot0 = self.B.T @ (self.M @ self.bdot_star)
+        self._free_vibration()
 
     def states(self, t):
         b, bdot, bddot = super().states(t)
         return b + self.b_s, bdot, bddot
 
-    def body(self, t):
+    def body(self, t, b=None, bdot=None, bddot=None):
         """v, v', z from the body's row of (M16) integrated in closed form (M28)-(M30)."""
         t = np.asarray(t, dtype=float).reshape(-1)
         tau = t - self.t_star
-        b, bdot, bddot = self.states(t)
+        if b is None:
+            b, bdot, bddot = self.states(t)
         k, e, mu_a = self.kappa, self.e, self.mu_a
         vdot = (self.muG + k * bddot @ e) / mu_a
         v = self.v_star + (self.muG * tau + k * (bdot - self.bdot_star) @ e) / mu_a
@@ -211,7 +223,9 @@ class PrescribedPenetration(Penetration):
 
     def states(self, t):
         C, Cdot, Cddot = self._modal_all(t)
-        return _B_times(self.B, C), _B_times(self.B, Cdot), _B_times(self.B, Cddot)
+        K = len(C)
+        X = _B_times(self.B, np.concatenate((C, Cdot, Cddot)))
+        return X[:K], X[K:2 * K], X[2 * K:]
 
     def snapshot(self) -> "PrescribedPenetration":
         other = copy.copy(self)
@@ -226,7 +240,7 @@ class PrescribedPenetration(Penetration):
         del self.seg_t[j:], self.seg_piece[j:], self.seg_C[j:], self.seg_Cdot[j:]
         return True
 
-    def body(self, t):
+    def body(self, t, b=None, bdot=None, bddot=None):
         t = np.asarray(t, dtype=float).reshape(-1)
         v, vdot, _, Z = self.pieces.values(t)
         return v, vdot, self.z_star + (Z - self.Z_star)
