@@ -49,6 +49,24 @@ def _figure(nrows, ncols, size):
     return fig, axes
 
 
+def _frame(ax, xlabel, ylabel=None, xlim=1.0, title=None, legend=None, zero=True, **title_kw):
+    """What every panel has: a grey line at 0 (not with zero=False; under the lines drawn after
+    it), the labels, the title with `title_kw`, x from 0 to `xlim` and a light grid; with
+    `legend` (ax.legend's keywords) the legend of the lines plotted so far, so call this after
+    the last labelled one."""
+    if zero:
+        ax.axhline(0.0, color="0.8", lw=0.8)
+    if title is not None:
+        ax.set_title(title, **title_kw)
+    ax.set_xlabel(xlabel)
+    if ylabel is not None:
+        ax.set_ylabel(ylabel)
+    ax.set_xlim(0, xlim)
+    ax.grid(alpha=0.3)
+    if legend is not None:
+        ax.legend(**legend)
+
+
 def _title(res, extra=""):
     cone = res.cone
     label = {"shell": "conical shell", "plate": "plate (delta = 0)",
@@ -65,7 +83,8 @@ def plot_figures(res, directory, options) -> list[str]:
     files = []
     has_star = res.t_star is not None and res.t_star <= res.t[-1]
 
-    def save(fig, name):
+    def save(fig, name, extra=""):
+        fig.suptitle(_title(res, extra), fontsize=10)
         path = directory / name
         fig.savefig(path, dpi=110)
         files.append(str(path))
@@ -84,22 +103,16 @@ def plot_figures(res, directory, options) -> list[str]:
     rigid = rigid_cone(cone, res.t)
     ax.plot(ms, res.a * 1e3, color="tab:red", lw=1.6, label="elastic")
     ax.plot(ms, rigid["a"] * 1e3, "k--", lw=1.0, label=r"rigid cone $4Vt/(\pi\sin\beta)$")
-    ax.set_ylabel("a [mm]")
-    ax.set_title("(a) radius of the wetted part", loc="left")
-    ax.legend(loc="lower right", fontsize=8)
+    _frame(ax, "t [ms]", "a [mm]", ms[-1], "(a) radius of the wetted part", zero=False,
+           legend=dict(loc="lower right", fontsize=8), loc="left")
+    mark_star(ax)
     for n, ax in zip((1, 2, 3), (axes[0, 1], axes[1, 0], axes[1, 1]), strict=True):
         if n <= res.n_modes:
             ax.plot(ms, res.b[:, n - 1] * 1e3, color="tab:red", lw=1.4)
-        ax.axhline(0.0, color="0.8", lw=0.8)
-        ax.set_ylabel(f"$b_{n}$ [mm]")
-        ax.set_title(f"({'abcd'[n]}) modal amplitude $b_{n}(t)$", loc="left")
-    for ax in axes.ravel():
-        mark_star(ax)
-        ax.set_xlabel("t [ms]")
-        ax.set_xlim(0, ms[-1])
-        ax.grid(alpha=0.3)
-    fig.suptitle(_title(res, r"; dotted line: end of impact stage $t_*$"), fontsize=10)
-    save(fig, "fig06_wetted_radius_and_modes.png")
+        _frame(ax, "t [ms]", f"$b_{n}$ [mm]", ms[-1],
+               f"({'abcd'[n]}) modal amplitude $b_{n}(t)$", loc="left")
+        mark_star(ax)                       # after _frame: t* over the zero line, as before
+    save(fig, "fig06_wetted_radius_and_modes.png", r"; dotted line: end of impact stage $t_*$")
 
     if not has_star:
         return files                                 # snapshots need the whole impact stage
@@ -125,14 +138,8 @@ def plot_figures(res, directory, options) -> list[str]:
         k = np.argmax(np.abs(w))
         ax.annotate(f"{a:.1f}", (x[k], w[k]), fontsize=7, color="0.3",
                     textcoords="offset points", xytext=(0, 3), ha="center")
-    ax.axhline(0.0, color="0.8", lw=0.8)
-    ax.set_xlabel("x / R")
-    ax.set_ylabel("w [mm]")
-    ax.set_xlim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.set_title("normal deflection during the impact stage at a = 0.1 R ... 1.0 R "
-                 "(wetted part blue, dry part red)", fontsize=9)
-    fig.suptitle(_title(res), fontsize=10)
+    _frame(ax, "x / R", "w [mm]", title="normal deflection during the impact stage at "
+           "a = 0.1 R ... 1.0 R (wetted part blue, dry part red)", fontsize=9)
     save(fig, "fig07_08_deflection.png")
 
     # fig. 9: strain distributions at a = 0.3, 0.6, 0.9
@@ -149,15 +156,9 @@ def plot_figures(res, directory, options) -> list[str]:
             for part, ls in zip(parts, ("-", "--"), strict=True):
                 ax.plot(x, s[f"{d}_{part}"][index[a]] * 1e6, color=colors[a], ls=ls, lw=1.2,
                         label=f"{part}, a = {a:.1f} R")
-        ax.axhline(0.0, color="0.8", lw=0.8)
-        ax.set_title(title, loc="left", fontsize=10)
-        ax.set_xlabel("x / R")
-        ax.set_ylabel(r"strain [$\mu\varepsilon$]")
-        ax.set_xlim(0, 1)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, ncol=2)
-    fig.suptitle(_title(res, "; strains are singular at the tip x = 0"), fontsize=10)
-    save(fig, "fig09_strain_distributions.png")
+        _frame(ax, "x / R", r"strain [$\mu\varepsilon$]", title=title,
+               legend=dict(fontsize=7, ncol=2), loc="left", fontsize=10)
+    save(fig, "fig09_strain_distributions.png", "; strains are singular at the tip x = 0")
 
     # fig. 10: strain time histories at x = 0.5 R and 0.75 R
     fig, axes = _figure(2, 2, (11, 8))
@@ -173,15 +174,10 @@ def plot_figures(res, directory, options) -> list[str]:
                     ax.plot(tt, s[f"{d}_{part}"][:, col] * 1e6, color=color, ls=ls, lw=1.1,
                             label=f"{'radial' if d == 'xx' else 'azimuthal'} {part}")
             mark_star(ax, 1.0 / T_sc)
-            ax.axhline(0.0, color="0.8", lw=0.8)
-            ax.set_title(f"({'abcd'[2 * row + col]}) x = {xg:g} R: {parts[0]} / {parts[1]}",
-                         loc="left", fontsize=10)
-            ax.set_xlabel(r"t / $T_{sc}$" + f"  ($T_{{sc}}$ = {T_sc * 1e3:.3g} ms)")
-            ax.set_ylabel(r"strain [$\mu\varepsilon$]")
-            ax.set_xlim(0, tt[-1])
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
-    fig.suptitle(_title(res), fontsize=10)
+            _frame(ax, r"t / $T_{sc}$" + f"  ($T_{{sc}}$ = {T_sc * 1e3:.3g} ms)",
+                   r"strain [$\mu\varepsilon$]", tt[-1],
+                   f"({'abcd'[2 * row + col]}) x = {xg:g} R: {parts[0]} / {parts[1]}",
+                   legend=dict(fontsize=7), loc="left", fontsize=10)
     save(fig, "fig10_strain_histories.png")
 
     # figs. 11-12: pressure distributions, elastic (3.41), series (3.33), rigid (3.43)
@@ -215,13 +211,9 @@ def plot_figures(res, directory, options) -> list[str]:
                 bottom = min(series.min(), (improved - rigid_p)[inside].min())
                 diffs.append((a_now, r, improved - rigid_p))
         ax.set_ylim(min(-0.1 * top, 1.2 * bottom), top)
-        ax.axhline(0.0, color="0.8", lw=0.8)
-        ax.set_title(f"a = {a_now:.3f} R" + (" (end of impact stage)" if a == 1 else ""),
-                     loc="left", fontsize=10)
-        ax.set_xlabel("r / R")
-        ax.set_ylabel(r"p / ($\rho V^2 / \sin\beta$)")
-        ax.set_xlim(0, 1)
-        ax.grid(alpha=0.3)
+        _frame(ax, "r / R", r"p / ($\rho V^2 / \sin\beta$)",
+               title=f"a = {a_now:.3f} R" + (" (end of impact stage)" if a == 1 else ""),
+               loc="left", fontsize=10)
     axes[0, 0].legend(fontsize=7)
     ax = axes[1, 2]
     low, high = 0.0, 0.0
@@ -231,13 +223,8 @@ def plot_figures(res, directory, options) -> list[str]:
         low, high = min(low, d[inside].min()), max(high, d[inside].max())
     span = high - low
     ax.set_ylim(low - 0.5 * span, high + 0.5 * span)
-    ax.axhline(0.0, color="0.8", lw=0.8)
-    ax.set_title("elastic - rigid pressure", loc="left", fontsize=10)
-    ax.set_xlabel("r / R")
-    ax.set_xlim(0, 1)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.suptitle(_title(res), fontsize=10)
+    _frame(ax, "r / R", title="elastic - rigid pressure", legend=dict(fontsize=7), loc="left",
+           fontsize=10)
     save(fig, "fig11_12_pressure.png")
 
     # force: exact, series (3.44), rigid cone
@@ -249,13 +236,7 @@ def plot_figures(res, directory, options) -> list[str]:
     ax.plot(ms, rigid["F"] / 1e3, "k--", lw=1.0,
             label=r"rigid cone $16\rho V^2a^2/(\pi\sin\beta)$")
     mark_star(ax)
-    ax.axhline(0.0, color="0.8", lw=0.8)
-    ax.set_xlabel("t [ms]")
-    ax.set_ylabel("F [kN]")
-    ax.set_xlim(0, ms[-1])
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title("hydrodynamic force", fontsize=10)
-    fig.suptitle(_title(res), fontsize=10)
+    _frame(ax, "t [ms]", "F [kN]", ms[-1], "hydrodynamic force", legend=dict(fontsize=8),
+           fontsize=10)
     save(fig, "force.png")
     return files
