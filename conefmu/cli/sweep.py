@@ -172,6 +172,13 @@ def _base(args) -> ms.DesignScene:
                           n_modes_max=args.n_modes, t_end=args.t_end, n_times=args.n_times)
 
 
+def _material(name, where="--material") -> dict:
+    """E, rho_s and nu of the material `name`; a CliError beginning `where` if it is unknown."""
+    if name not in ms.MATERIALS:
+        raise CliError(f"{where}: unknown material {name!r}; known: {', '.join(ms.MATERIALS)}")
+    return ms.MATERIALS[name]
+
+
 def _grid(args, base):
     """Scenes of the grid options and the swept axes [(name, values)] in the order given."""
     axes = {}
@@ -179,10 +186,8 @@ def _grid(args, base):
         text = getattr(args, name)
         if name == "material":
             names = [m.strip() for m in text.split(",") if m.strip()]
-            bad = [m for m in names if m not in ms.MATERIALS]
-            if bad or not names:
-                raise CliError(f"--material: unknown material {(bad or [text])[0]!r}; known: "
-                               f"{', '.join(ms.MATERIALS)}")
+            for m in names or [text]:             # no names at all (",", ""): the error shows text
+                _material(m)
             axes[name] = names
         else:
             axes[name] = parse_values(text, _FLAGS[name])
@@ -230,10 +235,7 @@ def read_scenes(path, base: ms.DesignScene):
                                "number") from None
         material = values.get("material")
         if material:
-            if material not in ms.MATERIALS:
-                raise CliError(f"--scenes: line {line}: unknown material {material!r}; "
-                               f"known: {', '.join(ms.MATERIALS)}")
-            for k, v in ms.MATERIALS[material].items():
+            for k, v in _material(material, f"--scenes: line {line}").items():
                 if values.setdefault(k, v) != v:
                     raise CliError(f"--scenes: line {line}: {k} = {values[k]:g} contradicts "
                                    f"material {material} ({k} = {v:g})")
@@ -365,10 +367,7 @@ def run(args: argparse.Namespace) -> int:
                                f"{getattr(args, name)})")
             if name == "material":
                 m = values[0].strip()
-                if m not in ms.MATERIALS:
-                    raise CliError(f"--material: unknown material {m!r}; known: "
-                                   f"{', '.join(ms.MATERIALS)}")
-                base = dataclasses.replace(base, material=m, **ms.MATERIALS[m])
+                base = dataclasses.replace(base, material=m, **_material(m))
             else:
                 base = dataclasses.replace(base, **{name: values[0]})
                 if name in ("E", "rho_s", "nu"):
