@@ -1,7 +1,7 @@
 """The cost of a communication step with the speed as an input (ConeFMU's motion = input, a
 coupled co-simulation), along a long run: it must not grow with the number of steps taken.
 
-    python bench/bench_input_steps.py [--steps 6000] [--block 1000] [--N 12]
+    python bench/bench_input_steps.py [--steps 6000] [--block 1000] [--N 12] [--repeats 20]
 
 Case 1 (model.Cone.case1, 8.28 m/s held), the vertex 1 mm above the water, steps of 10 us
 (T_sc / 162): model.Solver with model.dynamics.motion.InputSpeed stepped as ConeFMU's doStep
@@ -10,6 +10,15 @@ block of steps and, as the SUMMARY, the ratio of the last block to the first blo
 full wetting (t* is about step 150): 1 for a cost that does not grow. (Before 2026-12-22 the
 pieces of the input speed were copied at every step: 560 -> 1070 us per step from 2 000 to
 6 000 steps, a ratio of 1.9.)
+
+At the end of each block it also saves the state as plain data and restores it, as ConeFMU's
+fmi2GetFMUstate and fmi2SetFMUstate do (Solver.get_state_data / set_state_data; an iterating
+master, model.analysis.coupling.iterated_step, saves every step and restores after every
+trial), the restored state one step old (the last step taken again after it): the CPU of a
+save and of a restore, and the SUMMARY's restore_last_over_first, the growth of a restore
+along the run, and restore_over_step, a restore against a step of the same block.
+(Before 2026-12-22 09:00 a restore built all the input's pieces again and checked each break
+in Python: 0.9 ms after 100 steps, 7.8 ms after 20 000, at case 1, N = 12, T_sc / 100.)
 """
 
 from __future__ import annotations
@@ -31,24 +40,48 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--block", type=int, default=1000)
     ap.add_argument("--N", type=int, default=12)
+    ap.add_argument("--repeats", type=int, default=20, help="save/restore pairs per block")
     args = ap.parse_args(argv)
     cone = model.Cone.case1()
     solver = model.Solver(cone, args.N, motion=InputSpeed(), z0=1e-3)
     h = 1e-5
-    blocks, t0 = [], time.process_time()
-    for k in range(args.steps):
+
+    def step(k):
         solver.motion.extend(k * h, (k + 1) * h, cone.V)
         solver.advance_to((k + 1) * h)
+
+    blocks, saves, restores, t0 = [], [], [], time.process_time()
+    for k in range(args.steps):
+        step(k)
         if (k + 1) % args.block == 0:
             t1 = time.process_time()
             blocks.append((t1 - t0) / args.block * 1e6)
-            t0 = t1
+            save = restore = 0.0
+            for _ in range(args.repeats):          # save at k, step k + 1, back to k
+                c0 = time.process_time()
+                state = solver.get_state_data()
+                c1 = time.process_time()
+                step(k + 1)
+                c2 = time.process_time()
+                solver.set_state_data(state)
+                c3 = time.process_time()
+                save, restore = save + c1 - c0, restore + c3 - c2
+            saves.append(save / args.repeats * 1e6)
+            restores.append(restore / args.repeats * 1e6)
             print(f"steps {k + 2 - args.block:6d}-{k + 1:6d}: {blocks[-1]:7.1f} us per step "
-                  f"(CPU)", flush=True)
+                  f"(CPU), state saved in {saves[-1]:6.1f} us, restored in {restores[-1]:6.1f} "
+                  "us", flush=True)
+            t0 = time.process_time()
     wet = [b for i, b in enumerate(blocks) if i * args.block * h > solver.t_star * cone.T_sc]
     ratio = wet[-1] / wet[0] if len(wet) >= 2 else None
     print("SUMMARY " + json.dumps({"us_per_step_blocks": [round(b, 1) for b in blocks],
                                    "last_over_first_wetted_block": ratio,
+                                   "us_per_save": [round(b, 1) for b in saves],
+                                   "us_per_restore": [round(b, 1) for b in restores],
+                                   "restore_last_over_first": restores[-1] / restores[0],
+                                   "restore_over_step": [
+                                       round(r / b, 2)
+                                       for r, b in zip(restores, blocks, strict=True)],
                                    "t_star_s": solver.t_star * cone.T_sc, "N": args.N,
                                    "steps": args.steps}))
     return 0

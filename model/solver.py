@@ -633,8 +633,9 @@ class Solver:
     # strings, None, numpy arrays and lists/tuples/dicts of them, for a saved state that
     # cannot run code when it is read back (conefmu's FMU state). set_state_data checks all
     # of it before it changes anything; the penetration stage is not saved but built again
-    # from the impact stage's end (t*, b, b', v, z), as the run built it.
-    STATE_VERSION = 1
+    # from the impact stage's end (t*, b, b', v, z), as the run built it. Version 2: an
+    # input speed's breaks are an array (version 1: a list, checked element by element).
+    STATE_VERSION = 2
     _STATE_FIELDS = ("version", "n_modes", "model", "method", "stepper", "motion", "step",
                      "t_step_start", "t_step_end", "t_star", "penetration", "status",
                      "message")

@@ -263,8 +263,9 @@ def test_crafted_and_foreign_states_are_refused_and_run_nothing(fmus, tmp_path):
             t, ["variables", "beta"], 1.0)), "beta"),
         "an unknown motion": (_edited(good, lambda t: _set(
             t, ["variables", "motion"], "teleport")), "motion"),
-        "input intervals out of order": (_edited(inputs, lambda t: t["solver"]["motion"][
-            "breaks"].reverse()), "breaks"),
+        "input intervals out of order": (_edited(inputs, lambda t: _set(
+            t, ["solver", "motion", "breaks"], t["solver"]["motion"]["breaks"][::-1].copy())),
+            "breaks"),
         "an input speed that is not finite": (_edited(inputs, lambda t: t["solver"]["motion"][
             "coef"].__setitem__((2, 0), np.inf)), "not finite"),
     }

@@ -142,7 +142,7 @@ BAD = {
     "J of the other backend": (_set(["stepper", "backend_name"], "numpy"), "stepper J"),
     "object dtype": (_set(["stepper", "y"], np.array([None] * 16)), "dtype"),
     "another method": (_set(["method"], "radau9"), "method"),
-    "another layout version": (_set(["version"], 2), "version"),
+    "another layout version": (_set(["version"], 1), "version"),
     "unknown status": (_set(["status"], "flying"), "status"),
     "t_step_end before its start": (_set(["t_step_end"], -1.0), "t_step_end"),
     "motion data for a constant speed": (_set(["motion"], {"breaks": [0.0]}), "motion"),
@@ -168,7 +168,9 @@ def test_state_data_that_could_hurt_is_refused_and_changes_nothing(name):
 
 
 BAD_INPUT = {
-    "breaks not from 0": (_set(["motion", "breaks"], [1.0, 2.0]), "breaks"),
+    "breaks not from 0": (_set(["motion", "breaks"], np.array([1.0, 2.0])), "breaks"),
+    "breaks as a list (layout version 1)": (
+        lambda d: d["motion"].__setitem__("breaks", d["motion"]["breaks"].tolist()), "breaks"),
     "breaks decreasing": (lambda d: d["motion"]["breaks"].__setitem__(2, 0.0), "increase"),
     "coef of another shape": (_set(["motion", "coef"], np.zeros((2, 4))), "shape"),
     "NaN speed": (lambda d: d["motion"]["coef"].__setitem__((1, 0), np.nan), "not finite"),

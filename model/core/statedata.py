@@ -13,7 +13,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["fields", "real", "reals", "optional_real", "count", "text", "array"]
+__all__ = ["fields", "real", "optional_real", "count", "text", "array"]
 
 
 def fields(what: str, data, names) -> dict:
@@ -34,25 +34,6 @@ def real(what: str, x, low: float = -math.inf, high: float = math.inf):
     if not (math.isfinite(x) and low <= x <= high):
         raise ValueError(f"{what} = {x!r} is not a finite number in [{low}, {high}]")
     return x
-
-
-_REAL_TYPES = frozenset((float, int, np.float64))
-
-
-def reals(what: str, xs, low: float = -math.inf, high: float = math.inf) -> list:
-    """A list of finite real numbers in [low, high], as `real` checks each (a list as long
-    as the run, an input speed's breaks: one type test per element, the values in numpy),
-    returned as it is."""
-    if not isinstance(xs, list):
-        raise TypeError(f"{what}: expected a list, got {type(xs).__name__}")
-    if not all(type(x) in _REAL_TYPES for x in xs):
-        for x in xs:
-            real(what, x, low, high)               # the element's own error
-    v = np.array(xs, dtype=float)
-    if not (np.isfinite(v).all() and (v >= low).all() and (v <= high).all()):
-        bad = next(x for x in xs if not (math.isfinite(x) and low <= x <= high))
-        raise ValueError(f"{what} = {bad!r} is not a finite number in [{low}, {high}]")
-    return xs
 
 
 def optional_real(what: str, x, low: float = -math.inf, high: float = math.inf):

@@ -179,6 +179,10 @@ class InputSpeed(Motion):
         return m
 
 
+# Pieces a restore appends one by one at most (more: all built again at once, in numpy).
+_APPEND_AT_MOST = 64
+
+
 @dataclass
 class Pieces:
     """v(t) as a piecewise cubic in the local time s = t - t_i of each piece
@@ -214,6 +218,12 @@ class Pieces:
         """The breaks and Z at the breaks as arrays (views of the buffers)."""
         n = len(self.breaks)
         return self._b_buf[:n], self._Z_buf[:n]
+
+    @property
+    def break_array(self) -> np.ndarray:
+        """The breaks as an array: a view of the buffer, to be read at once, never kept (the
+        list converted would cost a run's length at every change)."""
+        return self._b_buf[:len(self.breaks)]
 
     @staticmethod
     def _piece_integral(c0, c1, c2, c3, h):
@@ -283,10 +293,23 @@ class Pieces:
 
     def assign(self, breaks, coef) -> None:
         """Replace the pieces in place (a restored state): every holder of this object (the
-        penetration stage, the C kernel's copy) sees the new ones."""
-        self.breaks = [float(b) for b in breaks]
-        self.coef = np.asarray(coef, dtype=float).reshape(-1, 4).copy()
-        self._refresh()
+        penetration stage, the C kernel's copy) sees the new ones.
+
+        The pieces shared with the present ones stay and the others are appended (append's
+        additions are _refresh's running sum: the same Z to the bit): an iterating master
+        restores a state one step old at every step, and building all the pieces again
+        made a restore grow with the run (7.8 ms after 20 000 steps, 25 steps' worth)."""
+        coef = np.asarray(coef, dtype=float).reshape(-1, 4)
+        k = self.first_difference(breaks, coef) if self._Z0 == 0.0 else 0
+        if k == 0 or len(coef) - k > _APPEND_AT_MOST:
+            self.breaks = np.asarray(breaks, dtype=float).tolist()
+            self.coef = coef.copy()
+            self._refresh()
+        else:
+            del self.breaks[k + 1:], self.Z_breaks[k + 1:]
+            self.coef = self._coef_buf[:k]
+            for j in range(k, len(coef)):
+                self.append(float(breaks[j + 1]), coef[j])
         self.version += 1
 
     def first_difference(self, breaks, coef) -> int:
@@ -397,13 +420,16 @@ class BoundMotion:
         if not self.is_input:
             return {}
         p = self.pieces
-        return {"breaks": list(p.breaks), "coef": p.coef.copy(), "last_input": self.last_input,
+        return {"breaks": p.break_array.copy(), "coef": p.coef.copy(),
+                "last_input": self.last_input,
                 "t_contact": self.t_contact, "v_contact": self.v_contact, "gs": self.gs}
 
     def checked_state(self, state) -> dict:
         """`state` (plain data from a file, see Solver.set_state_data) checked to be one that
         get_state gives for this motion: {} unless the speed is an input; for an input, the
-        breaks (a list of finite times increasing from 0), the (pieces, 4) coefficients, the
+        breaks (an array of finite times increasing from 0: checked as a whole, where a list
+        checked element by element made a restore grow with the run), the (pieces, 4)
+        coefficients, the
         last input (t, v) or None, the contact t_contact, v_contact (each None or finite,
         v_contact only with t_contact) and the frame's acceleration there, gs (finite).
         TypeError or ValueError naming the field otherwise."""
@@ -412,11 +438,10 @@ class BoundMotion:
             return {}
         d = statedata.fields("motion state", state, ("breaks", "coef", "last_input",
                                                      "t_contact", "v_contact", "gs"))
-        breaks = d["breaks"]
-        if not (isinstance(breaks, list) and breaks and breaks[0] == 0.0):
-            raise ValueError("motion state: breaks must be a list of times starting at 0")
-        breaks = statedata.reals("motion state breaks", breaks, 0.0)
-        if not (np.diff(np.array(breaks, dtype=float)) > 0).all():
+        breaks = statedata.array("motion state breaks", d["breaks"], (None,))
+        if not (len(breaks) and breaks[0] == 0.0):
+            raise ValueError("motion state: breaks must be times starting at 0")
+        if not (np.diff(breaks) > 0).all():
             raise ValueError("motion state: breaks must increase strictly")
         coef = statedata.array("motion state coef", d["coef"], (len(breaks) - 1, 4))
         last = d["last_input"]

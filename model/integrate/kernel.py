@@ -566,7 +566,7 @@ class MotionArrays:
         if p is None:
             breaks, coef, extrapolate = [0.0], np.zeros((0, 4)), False
         else:
-            breaks, coef, extrapolate = p.breaks, p.coef, p.extrapolate
+            breaks, coef, extrapolate = p.break_array, p.coef, p.extrapolate
         self._count = None if p is None else p.version
         self._gs = self.bound.gs
         self.array = np.concatenate([self.header, [float(extrapolate), len(breaks) - 1],

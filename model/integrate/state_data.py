@@ -20,6 +20,7 @@ ValueError or TypeError naming the field.
 
 from __future__ import annotations
 
+import functools
 import inspect
 
 import numpy as np
@@ -39,8 +40,10 @@ _BACKENDS = ("numpy", "compiled")
 
 
 # ---------------------------------------------------------------------------- to data
-def _matrices_args():
-    return [p for p in inspect.signature(kernel.IterationMatrices).parameters]
+@functools.cache
+def _matrices_args() -> tuple:
+    # once: inspect.signature cost ~0.1 ms of every restore
+    return tuple(inspect.signature(kernel.IterationMatrices).parameters)
 
 
 def to_plain(x):
