@@ -214,16 +214,15 @@ class Pieces:
         self._b_buf[:n], self._Z_buf[:n] = self.breaks, self.Z_breaks
         self.coef = self._coef_buf[:n - 1]
 
-    def _arrays(self):
-        """The breaks and Z at the breaks as arrays (views of the buffers)."""
-        n = len(self.breaks)
-        return self._b_buf[:n], self._Z_buf[:n]
-
     @property
     def break_array(self) -> np.ndarray:
         """The breaks as an array: a view of the buffer, to be read at once, never kept (the
         list converted would cost a run's length at every change)."""
         return self._b_buf[:len(self.breaks)]
+
+    def _arrays(self):
+        """The breaks and Z at the breaks as arrays (views of the buffers)."""
+        return self.break_array, self._Z_buf[:len(self.breaks)]
 
     @staticmethod
     def _piece_integral(c0, c1, c2, c3, h):
@@ -316,7 +315,7 @@ class Pieces:
         """The first piece whose end or coefficients differ between these pieces and the
         pieces (breaks, coef) (the number of pieces they share otherwise)."""
         n = min(len(self.coef), len(coef))
-        b = self._arrays()[0]
+        b = self.break_array
         same = (b[1:n + 1] == np.asarray(breaks[1:n + 1], dtype=float)) & \
             (self.coef[:n] == np.asarray(coef)[:n]).all(axis=1)
         if len(breaks) and b[0] != breaks[0]:
@@ -429,9 +428,9 @@ class BoundMotion:
         get_state gives for this motion: {} unless the speed is an input; for an input, the
         breaks (an array of finite times increasing from 0: checked as a whole, where a list
         checked element by element made a restore grow with the run), the (pieces, 4)
-        coefficients, the
-        last input (t, v) or None, the contact t_contact, v_contact (each None or finite,
-        v_contact only with t_contact) and the frame's acceleration there, gs (finite).
+        coefficients, the last input (t, v) or None, the contact t_contact, v_contact (each
+        None or finite, v_contact only with t_contact) and the frame's acceleration there,
+        gs (finite).
         TypeError or ValueError naming the field otherwise."""
         if not self.is_input:
             statedata.fields("motion state", state, ())

@@ -35,10 +35,13 @@ from . import loads
 __all__ = ["Penetration", "FreeDropPenetration", "PrescribedPenetration", "penetration"]
 
 
-def _B_times(B, X):
-    """B @ x for each row x, one matrix-vector product per time: a time's values then do
-    not depend on the other times evaluated with it."""
-    return np.matmul(B, X[..., None])[..., 0]
+def _B_times3(B, C, Cdot, Cddot):
+    """B @ x for each row x of three (K, N) arrays of modal amplitudes (C, C', C''), in one
+    batch of matrix-vector products, one per time: a time's values then do not depend on
+    the other times evaluated with it."""
+    K = len(C)
+    X = np.matmul(B, np.concatenate((C, Cdot, Cddot))[..., None])[..., 0]
+    return X[:K], X[K:2 * K], X[2 * K:]
 
 
 class Penetration:
@@ -63,10 +66,8 @@ class Penetration:
     def states(self, t):
         """b, b', b'' at the dimensionless times t >= t*, shape (K,) -> three (K, N)."""
         C, Cdot = self._modal((np.asarray(t, dtype=float).reshape(-1) - self.t_star)[:, None])
-        K = len(C)
-        # one batch of matrix-vector products for the three (a time's row as by itself)
-        X = _B_times(self.B, np.concatenate((C, Cdot, self._W2 * C)))
-        return X[:K], X[K:2 * K], -X[2 * K:]
+        b, bdot, W2_b = _B_times3(self.B, C, Cdot, self._W2 * C)
+        return b, bdot, -W2_b
 
     def body(self, t, b=None, bdot=None, bddot=None):
         """v, v', z at the times t (K,): the constant speed. (b, b', b'' at t, from
@@ -222,10 +223,7 @@ class PrescribedPenetration(Penetration):
         return C, Cdot, Cddot
 
     def states(self, t):
-        C, Cdot, Cddot = self._modal_all(t)
-        K = len(C)
-        X = _B_times(self.B, np.concatenate((C, Cdot, Cddot)))
-        return X[:K], X[K:2 * K], X[2 * K:]
+        return _B_times3(self.B, *self._modal_all(t))
 
     def snapshot(self) -> "PrescribedPenetration":
         other = copy.copy(self)
