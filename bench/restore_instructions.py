@@ -57,12 +57,19 @@ subprocess.run(toggle + ["off", str(os.getpid())], check=True, capture_output=Tr
 
 
 def count(steps: int, N: int, with_step: bool, work: Path) -> int:
-    script = work / "child.py"
-    script.write_text(_CHILD.format(root=str(ROOT), N=N, steps=steps, with_step=with_step))
-    out = work / f"callgrind.{steps}.{int(with_step)}"
+    script = _CHILD.format(root=str(ROOT), N=N, steps=steps, with_step=with_step)
+    return callgrind_total(script, work, f"{steps}.{int(with_step)}") // 10
+
+
+def callgrind_total(script: str, work: Path, tag: str) -> int:
+    """All instructions callgrind counts while the Python `script` has instrumentation on
+    (it toggles it with callgrind_control -i on/off around what it measures)."""
+    path = work / f"child.{tag}.py"
+    path.write_text(script)
+    out = work / f"callgrind.{tag}"
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")  # no spinning
     done = subprocess.run(["valgrind", "--tool=callgrind", "--instr-atstart=no",
-                           f"--callgrind-out-file={out}", sys.executable, str(script)],
+                           f"--callgrind-out-file={out}", sys.executable, str(path)],
                           capture_output=True, text=True, env=env, timeout=7200)
     if done.returncode != 0 or not out.exists():
         raise SystemExit(f"callgrind run failed:\n{done.stderr[-2000:]}")
@@ -71,7 +78,7 @@ def count(steps: int, N: int, with_step: bool, work: Path) -> int:
     total = re.search(r"^\s*([\d,]+) \(100\.0+%\)\s+PROGRAM TOTALS", annotate, re.M)
     if total is None:
         raise SystemExit("callgrind_annotate: no PROGRAM TOTALS line")
-    return int(total.group(1).replace(",", "")) // 10
+    return int(total.group(1).replace(",", ""))
 
 
 def main(argv=None) -> int:

@@ -734,7 +734,7 @@ class Solver:
                 self.motion.set_state(before)
             raise
         if stepper is not None:
-            stepper.set_state(stepper_state)
+            stepper.adopt_state(stepper_state)     # built from d for it: shares nothing
         self.stepper, self.step, self.penetration = stepper, step, penetration_stage
         self.t_step_start, self.t_step_end, self.t_star = start, end, t_star
         self.status, self.message = status, message

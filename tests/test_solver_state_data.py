@@ -84,6 +84,55 @@ def test_state_data_continues_bit_for_bit(method, motion, numpy_kernel, k, monke
         assert b.penetration is not None and b.t_star == a.t_star
 
 
+def _arrays(x, seen=None):
+    """Every numpy array reachable from x (containers, objects' __dict__ and __slots__)."""
+    seen = set() if seen is None else seen
+    if id(x) in seen or x is None or isinstance(x, (str, bytes, int, float, type)):
+        return []
+    seen.add(id(x))
+    if isinstance(x, np.ndarray):
+        return [x]
+    if isinstance(x, dict):
+        items = list(x.values())
+    elif isinstance(x, (list, tuple, set)):
+        items = list(x)
+    else:
+        items = list(getattr(x, "__dict__", {}).values())
+        items += [getattr(x, k) for k in getattr(type(x), "__slots__", ()) if hasattr(x, k)]
+    return [a for item in items for a in _arrays(item, seen)]
+
+
+@pytest.mark.parametrize("method, motion, numpy_kernel", CASES,
+                         ids=[f"{m}-{mo}{'-numpy' if n else ''}" for m, mo, n in CASES])
+def test_a_restored_solver_shares_no_memory_with_its_data(method, motion, numpy_kernel,
+                                                         monkeypatch):
+    """What set_state_data builds owns its arrays (statedata.array copies; the stepper takes
+    what stepper_from_data built without a second copy, Stepper.adopt_state): the solver
+    then runs on without touching the data, which restores the same run again."""
+    if numpy_kernel:
+        monkeypatch.setenv("CONEFMU_KERNEL", "numpy")
+    options = {"da": 2e-3} if method == "paper-rk4" else {}
+    a = _solver(method, motion, **options)
+    for i in range(1, 9):
+        _advance(a, motion, i)
+    if getattr(a.stepper, "J", None) is not None:
+        a.stepper._factor(a.stepper.h)
+    data = a.get_state_data()
+    kept = copy.deepcopy(data)
+    b = _solver(method, motion, **options)
+    b.set_state_data(data)
+    mine = _arrays(data)
+    assert len(mine) > 5
+    shared = [x for x in _arrays(b) if any(np.may_share_memory(x, y) for y in mine)]
+    assert not shared, [x.shape for x in shared]
+    first = [_advance(b, motion, i) for i in range(9, 30)]
+    assert all(np.array_equal(x, y) for x, y in zip(_arrays(data), _arrays(kept),
+                                                     strict=True))
+    b.set_state_data(data)
+    assert all(_same(x, y) for x, y in zip(first, (_advance(b, motion, i)
+                                                   for i in range(9, 30)), strict=True))
+
+
 def test_an_input_speed_before_its_first_value_has_no_stepper():
     a = _solver("radau13", "input")
     data = a.get_state_data()

@@ -3,7 +3,8 @@
 A saved state may come back from a file someone else wrote. It holds only numbers, strings,
 None, numpy arrays and lists, tuples and dicts of them; every `from_data` / `set_state_data`
 checks what it is given with these helpers (types, shapes, dtypes, finiteness, ranges) and
-raises TypeError or ValueError naming the field before anything is built from it.
+raises TypeError or ValueError naming the field before anything is built from it; arrays
+come back copied.
 """
 
 from __future__ import annotations
@@ -29,7 +30,8 @@ def fields(what: str, data, names) -> dict:
 def real(what: str, x, low: float = -math.inf, high: float = math.inf):
     """A finite real number (float, int or numpy real scalar, not bool) in [low, high],
     returned as it is (a numpy float64 stays one: a restored run repeats to the last bit)."""
-    if isinstance(x, (bool, np.bool_)) or not isinstance(x, numbers.Real):
+    if type(x) is not float and (isinstance(x, (bool, np.bool_)) or  # (float: no ABC check)
+                                 not isinstance(x, numbers.Real)):
         raise TypeError(f"{what}: expected a real number, got {type(x).__name__}")
     if not (math.isfinite(x) and low <= x <= high):
         raise ValueError(f"{what} = {x!r} is not a finite number in [{low}, {high}]")
@@ -59,20 +61,24 @@ def text(what: str, x, choices=None) -> str:
     return x
 
 
+_all = np.logical_and.reduce     # ndarray.all without its Python wrapper (~1 us a call)
 _ITEMSIZE = {"f": (8,), "c": (16,), "i": (4, 8), "u": (1,), "b": (1,)}
 
 
 def array(what: str, x, shape, kinds: str = "f") -> np.ndarray:
-    """A numpy array of the given shape (None: any size on that axis) and dtype kind (f
-    float64, c complex128, i int32/int64, u uint8, b bool), finite if floating."""
+    """A copy of x, a numpy array of the given shape (None: any size on that axis) and dtype
+    kind (f float64, c complex128, i int32/int64, u uint8, b bool), finite if floating. A
+    copy (in x's memory order), so what is built from a state never shares memory with it:
+    the same state can be restored again, and a stepper takes what it is given as its own
+    (Stepper.adopt_state) without a deep copy."""
     if not isinstance(x, np.ndarray):
         raise TypeError(f"{what}: expected a numpy array, got {type(x).__name__}")
     kind = x.dtype.kind
     if kind not in kinds or x.dtype.itemsize not in _ITEMSIZE.get(kind, ()):
         raise TypeError(f"{what}: dtype {x.dtype} is not of kind {kinds!r}")
-    if x.ndim != len(shape) or any(n is not None and n != m
-                                   for n, m in zip(shape, x.shape, strict=True)):
+    if x.shape != shape and (x.ndim != len(shape) or any(
+            n is not None and n != m for n, m in zip(shape, x.shape, strict=True))):
         raise ValueError(f"{what}: shape {x.shape} is not {tuple(shape)}")
-    if kind in "fc" and not np.isfinite(x).all():
+    if kind in "fc" and not _all(np.isfinite(x), axis=None):
         raise ValueError(f"{what}: values that are not finite")
-    return x
+    return x.copy(order="K")

@@ -13,7 +13,8 @@ compiled Radau kernel (kernel.py).
 Stepper (every integrator): `step() -> Step`, the last accepted step from a0 to a1 with its
 dense output and `end`, the system's Point at a1; attributes a, y (where the next step
 starts) and the counters nsteps, nfev, njev, nlu; `get_state()` / `set_state(data)` give
-and take what continues the run (plain data and numpy arrays, no reference to the system).
+and take what continues the run (plain data and numpy arrays, no reference to the system;
+`adopt_state(data)` takes it without a copy, for data made for the stepper alone).
 The stepping sequence depends on the error control only, never on where the caller wants
 output, so results do not depend on the output grid.
 """
@@ -96,7 +97,12 @@ class Stepper:
                               if k not in self._not_state})
 
     def set_state(self, data: dict) -> None:
-        self.__dict__.update(copy.deepcopy(data))
+        self.adopt_state(copy.deepcopy(data))
+
+    def adopt_state(self, data: dict) -> None:
+        """set_state for a `data` made for this stepper alone, taken as it is (no copy): what
+        state_data.stepper_from_data builds from a saved state, which shares nothing."""
+        self.__dict__.update(data)
 
 
 class Step:

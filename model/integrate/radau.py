@@ -335,13 +335,13 @@ class RadauIIA(Stepper):
     def nodes(self) -> np.ndarray:
         return self.k["nodes"]
 
-    def set_state(self, data: dict) -> None:
+    def adopt_state(self, data: dict) -> None:
         # in place of the whole state: an attribute gained since (jac_fresh, h_lu, ...) and
         # not in `data` is dropped, so a stepper restored in place (Solver.set_state_data
         # keeps its stepper) steps as a fresh one given the same state
         for key in [k for k in self.__dict__ if k not in self._not_state and k not in data]:
             del self.__dict__[key]
-        super().set_state(data)
+        super().adopt_state(data)
         if self.backend_name != self.backend.name:
             # A state saved where the kernel ran, restored where it cannot (another machine,
             # CONEFMU_KERNEL=numpy), or the other way round: go on with this backend; its
