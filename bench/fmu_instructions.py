@@ -129,6 +129,20 @@ def _number(match) -> int:
     return int(match.group(1).replace(",", ""))
 
 
+def need_valgrind() -> None:
+    for tool in ("valgrind", "callgrind_control", "callgrind_annotate"):
+        if shutil.which(tool) is None:
+            raise SystemExit(f"{tool} not found: this benchmark needs valgrind")
+
+
+def this_tree_fmu(tmp: Path) -> Path:
+    """ConeFMU.fmu (N_max = 20) built from this tree into tmp/cone."""
+    subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--n-max", "20", "--dest",
+                    str(tmp / "cone")], check=True, capture_output=True,
+                   env={**os.environ, "PYTHONPATH": str(ROOT)})
+    return tmp / "cone" / "ConeFMU.fmu"
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmu", help="ConeFMU.fmu (default: build one from this tree)")
@@ -141,18 +155,11 @@ def main(argv=None) -> int:
     parser.add_argument("--set", nargs="+", default=[], metavar="NAME=VALUE",
                         help="ConeFMU parameters, e.g. fidelity=auto tolerance=0.01")
     args = parser.parse_args(argv)
-    for tool in ("valgrind", "callgrind_control", "callgrind_annotate"):
-        if shutil.which(tool) is None:
-            raise SystemExit(f"{tool} not found: this benchmark needs valgrind")
+    need_valgrind()
     import bench_fmu_step as bench
     with tempfile.TemporaryDirectory(prefix="conefmu-instr-") as tmp:
         tmp = Path(tmp)
-        fmu = Path(args.fmu) if args.fmu else None
-        if fmu is None:
-            subprocess.run([sys.executable, str(ROOT / "build_fmu.py"), "--n-max", "20",
-                            "--dest", str(tmp / "cone")], check=True, capture_output=True,
-                           env={**os.environ, "PYTHONPATH": str(ROOT)})
-            fmu = tmp / "cone" / "ConeFMU.fmu"
+        fmu = Path(args.fmu) if args.fmu else this_tree_fmu(tmp)
         h = args.step_us * 1e-6
         settings = dict(item.split("=", 1) for item in args.set)
         cone = count(fmu, args.steps, h, tmp / "run-cone", settings, args.skip)

@@ -246,19 +246,22 @@ def test_minimal_host_runs_the_drop_body_and_reports_a_bad_mass(hosts, body_fmu,
     assert math.isclose(out["z"], -0.001 + 8.28 * t + 0.5 * 9.81 * t * t, rel_tol=1e-10)
 
 
-@pytest.mark.parametrize("delta", ["0.5", "-30"], ids=["trial-off", "trial-discarded"])
-def test_minimal_host_repeats_steps_from_saved_states(hosts, fmu, warm_cache, delta):
+@pytest.mark.parametrize("delta, extra", [("0.5", []), ("-30", []), ("0.5", ["--through-bytes"])],
+                         ids=["trial-off", "trial-discarded", "through-bytes"])
+def test_minimal_host_repeats_steps_from_saved_states(hosts, fmu, warm_cache, delta, extra):
     """An iterating master's pattern (docs/coupling.md §5) in a host without Python: each
     step first tried with V_in_end + delta from fmi2GetFMUstate, restored with
     fmi2SetFMUstate and made again; the first step crosses first contact (z0 = 1 mm at
     12 m/s: 83 us). A trial of -30 m/s makes the contact line recede: ConeFMU discards it,
     the host restores and goes on. Every output equals the run without trials to the last
-    digit printed (%.17g), and the host exits 0."""
+    digit printed (%.17g), and the host exits 0. Through bytes: each saved state (held by
+    the host as a pointer to the FMU's copy in memory) is serialised, freed, and the state
+    restored is the one deserialised from its bytes, a checkpoint's way."""
     args = [fmu[1], STOP, STEP, "--quiet", "motion=input", "input_end=1", "V_in=12",
             "V_in_end=12", "z0=1e-3"]
     plain = harness.run_host(hosts[0]["fmi_host"], args, warm_cache, hosts[1])
-    tried = harness.run_host(hosts[0]["fmi_host"], args + ["--retry", f"V_in_end={delta}"],
-                             warm_cache, hosts[1])
+    tried = harness.run_host(hosts[0]["fmi_host"], args + ["--retry", f"V_in_end={delta}",
+                                                          *extra], warm_cache, hosts[1])
     for r in (plain, tried):
         assert r.returncode == 0, r.describe()
     trials = [line for line in tried.stdout.splitlines() if line.startswith("TRIAL ")]

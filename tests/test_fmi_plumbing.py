@@ -225,10 +225,11 @@ def test_get_set_fmu_state_reproduces_the_run(toy_fmu, toy_dir):
     state = slave.fmu.getFMUstate()
     t2 = run(slave, t1, 0.8)
     first = outputs(slave)
-    slave.fmu.setFMUstate(state)
-    assert outputs(slave)[3] == 30  # hidden step counter restored
-    run(slave, t1, t2)
-    assert outputs(slave) == first  # bit-identical, numpy state included
+    for _ in range(2):  # a state restores again: the toy changes its arrays in place
+        slave.fmu.setFMUstate(state)
+        assert outputs(slave)[3] == 30  # hidden step counter restored
+        run(slave, t1, t2)
+        assert outputs(slave) == first  # bit-identical, numpy state included
     slave.fmu.freeFMUstate(state)
     slave.fmu.terminate()
     slave.fmu.freeInstance()

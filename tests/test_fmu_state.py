@@ -21,6 +21,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import secrets
@@ -151,6 +152,35 @@ def test_saved_state_restores_bit_for_bit(fmus, tmp_path, k1, k2, motion):
     assert lines[-1]["rows"] == ref
 
 
+@pytest.mark.parametrize("motion", list(MOTIONS))
+@pytest.mark.parametrize("k1, k2", [(20, 60), (48, 80)], ids=["impact", "penetration"])
+def test_state_held_in_memory_restores_again_and_again(fmus, k1, k2, motion):
+    """What an iterating master does: fmi2GetFMUstate, steps, fmi2SetFMUstate, with no bytes
+    (the host holds a pointer to the FMU's copy of the state in memory, restored without
+    encoding it). Restored twice in the instance that saved it, the run goes on as the
+    uninterrupted one each time (a restore does not use the state up or share memory with
+    it); serialised after those runs, it is the state as it was saved; another instance
+    takes it over, held or as bytes."""
+    params, law = MOTIONS[motion]
+    g = grid(k2)
+    run = Run(fmus, name="held", params=params, law=law)
+    run.advance(g, 0, k1)
+    state = run.fmu.getFMUstate()
+    ref = run.advance(g, k1, k2)
+    for _ in range(2):
+        run.fmu.setFMUstate(state)
+        assert run.advance(g, k1, k2) == ref
+    blob = bytes(run.fmu.serializeFMUstate(state))
+    other = Run(fmus, name="other", params={"V": 8.0, "N": 6}, law=law)
+    other.fmu.setFMUstate(state)
+    assert other.advance(g, k1, k2) == ref
+    other.restore(blob)
+    assert other.advance(g, k1, k2) == ref
+    run.fmu.freeFMUstate(state)
+    run.free()
+    other.free()
+
+
 def test_state_of_a_fresh_and_of_a_terminated_instance(fmus):
     """A state saved before initialisation restores as one (no solver); a state saved after
     fmi2Terminate restores the phase too."""
@@ -251,6 +281,10 @@ def test_crafted_and_foreign_states_are_refused_and_run_nothing(fmus, tmp_path):
             3, np.nan)), "not finite"),
         "a field hiding a method": (_edited(good, lambda t: _set(
             t, ["solver", "stepper", "step"], 1.0)), "is not a field"),
+        "a parameter NaN": (_edited(good, lambda t: _set(t, ["variables", "V"], math.nan)),
+                            "cannot be nan"),
+        "a parameter of another type": (_edited(good, lambda t: _set(
+            t, ["variables", "N"], 2.5)), "cannot be 2.5"),
         "output vector of another length": (_edited(good, lambda t: _set(
             t, ["values"], np.zeros(3))), "shape"),
         "unknown FMI phase": (_edited(good, lambda t: None,
@@ -303,6 +337,66 @@ def test_reader_builds_plain_data_only():
             fmi_state.loads(state_with(bad))
     with pytest.raises(TypeError):
         fmi_state.dumps({}, {"f": Evil("/nonexistent")})        # objects are not saved
+
+
+def _typed(x):
+    """x with the type of every node, arrays with dtype, shape, layout and bytes: equal
+    only for data equal to the last bit, of the same types, NaN included."""
+    if isinstance(x, np.ndarray):
+        return ("array", x.dtype.str, x.shape, x.flags.c_contiguous, x.flags.f_contiguous,
+                x.tobytes())
+    if isinstance(x, dict):
+        return (dict, tuple((k, type(k), _typed(v)) for k, v in x.items()))
+    if isinstance(x, (list, tuple)):
+        return (type(x), tuple(_typed(v) for v in x))
+    if isinstance(x, (float, complex, np.generic)):
+        return (type(x), repr(x))
+    return (type(x), x)
+
+
+def test_a_state_in_memory_is_the_state_from_bytes_without_the_bytes():
+    """copy_tree(x) (what a restore of a state held in memory restores) equals
+    loads(dumps(x)) (what a restore of its bytes does) in every type and bit, and refuses
+    what dumps refuses; a SavedState copies the data when it is made."""
+    import collections
+    import enum
+
+    class Count(enum.IntEnum):
+        THREE = 3
+
+    class Name(str):
+        pass
+
+    pair = collections.namedtuple("pair", "a b")
+    tree = {"x": 1.5, "nan": float("nan"), "inf": -float("inf"), "i": 7, "big": 2**70,
+            "flags": [True, False, None], "s": "text", Name("key"): Name("value"),
+            "enum": Count.THREE, "c": complex(1.0, float("inf")), "nt": pair(1, (2.0,)),
+            "scalars": (np.float64(0.1), np.int64(-4), np.int32(5), np.bool_(True),
+                        np.complex128(1j), np.uint8(7)),
+            "c_order": np.arange(6.0).reshape(2, 3),
+            "f_order": np.asfortranarray(np.arange(6.0).reshape(2, 3)),
+            "strided": np.arange(12.0)[::3], "big_endian": np.arange(3, dtype=">f8"),
+            "empty": np.zeros((0, 4)), "zero_d": np.array(2.5),
+            "ints": np.arange(4, dtype=np.int32), "bools": np.array([True, False]),
+            "bytes": np.arange(5, dtype=np.uint8), "complex": np.full((2, 2), 1 - 2j),
+            "nested": [[[{"deep": (1, [np.ones(2)])}]]]}
+    assert _typed(fmi_state.copy_tree(tree)) == _typed(fmi_state.loads(
+        fmi_state.dumps({}, tree))[1])
+    deep = []
+    for _ in range(fmi_state.MAX_DEPTH + 2):
+        deep = [deep]
+    for bad in (Evil("/nonexistent"), np.zeros(2, np.float32), np.array([None]), {1: 2.0},
+                deep, b"bytes", {1.5}, np.zeros(2, [("a", "<f8")])):
+        with pytest.raises(TypeError):
+            fmi_state.dumps({}, {"x": bad})
+        with pytest.raises(TypeError):
+            fmi_state.copy_tree({"x": bad})
+    y = np.arange(3.0)
+    held = fmi_state.SavedState({"who": "test"}, {"y": y})
+    y[0] = 99.0                                   # the saver goes on, changing its arrays
+    meta, data = fmi_state.loads(held.to_bytes())
+    assert meta == {"who": "test"} and data["y"].tolist() == [0.0, 1.0, 2.0]
+    assert held.to_bytes() is held.to_bytes()     # written once for size and bytes
 
 
 # ------------------------------------------------------------ the model's data in bytes

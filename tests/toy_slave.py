@@ -111,8 +111,11 @@ class ToyOscillator(FmiSlave):
             y_new = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
             dissipated += self.damping * 0.5 * (y[1] ** 2 + y_new[1] ** 2) * h
             y = y_new
-        # Commit only a complete step, so a discarded step leaves the state untouched.
-        self._y, self._dissipated = y, dissipated
+        # Commit only a complete step, so a discarded step leaves the state untouched. In
+        # place, and set_full_state keeps the array it is given: a slave may, so the
+        # plumbing must copy a saved state both ways (tests/test_fmi_plumbing.py).
+        self._y[:] = y
+        self._dissipated = dissipated
         self._steps += 1
 
     def get_full_state(self):
@@ -122,6 +125,6 @@ class ToyOscillator(FmiSlave):
 
     def set_full_state(self, state):
         super().set_full_state(state)
-        self._y = np.array(state["y"], dtype=float)
+        self._y = np.asarray(state["y"], dtype=float)
         self._dissipated = state["dissipated"]
         self._steps = state["steps"]

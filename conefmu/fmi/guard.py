@@ -293,31 +293,42 @@ class GuardMixin:
     def set_string(self, vrs, values):
         return self._set("set_string", "fmi2SetString", super().set_string, vrs, values)
 
-    # The FMU state handed to the C++ side is an immutable bytes snapshot in the format of
-    # state.py (CONEFMU-STATE-2, data only): writing it at get time is the deep copy we need
-    # anyway (numpy arrays keep changing in place), and it makes (de)serialization trivial.
-    # The two static methods are called on the class, where no instance is available to
-    # guard, so they never raise: every check is done by _set_fmu_state, which can report
-    # it. The host sees fmi2Fatal for a state it refuses (pythonfmu maps every Python
-    # exception to fmi2Fatal; there is no path to fmi2Error), with the reason in the log.
+    # The FMU state handed to the C++ side is a state.SavedState: the meta and a private
+    # copy of get_full_state's plain data (the copy is needed anyway: numpy arrays keep
+    # changing in place), written to bytes (CONEFMU-STATE-2, data only) only when the host
+    # serialises it. A restore of a SavedState copies the data again and checks it as one
+    # from bytes (meta, then set_full_state): the same path without the encoding, which
+    # was more than half of a save-and-restore through fmpy (an iterating master does one
+    # every step). The two static methods are called on the class, where no instance is
+    # available to guard, so they never raise: every check is done by _set_fmu_state,
+    # which can report it. The host sees fmi2Fatal for a state it refuses (pythonfmu maps
+    # every Python exception to fmi2Fatal; there is no path to fmi2Error), with the reason
+    # in the log.
 
     def _state_meta(self) -> dict:
         """Who wrote a state: class, FMI phase and a fingerprint of the variables (names,
         types, causalities in value-reference order), which tells builds apart whose class
         names agree (ConeFMU with N_max = 8 and 20)."""
-        import hashlib
-
-        text = "\n".join(f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
-                         for vr, var in self.vars.items())
         return {"class": type(self).__qualname__, "phase": self._fmi_phase,
-                "variables": hashlib.sha256(text.encode()).hexdigest()[:32]}
+                "variables": self._variables_fingerprint()}
+
+    def _variables_fingerprint(self) -> str:
+        # the variables are all registered by the constructor: hashed once per instance
+        fingerprint = getattr(self, "_fingerprint", None)
+        if fingerprint is None:
+            import hashlib
+
+            text = "\n".join(f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
+                             for vr, var in self.vars.items())
+            fingerprint = self._fingerprint = hashlib.sha256(text.encode()).hexdigest()[:32]
+        return fingerprint
 
     def _get_fmu_state(self):
         _keep_thread_state()
 
         def snapshot():
             try:
-                return _state.dumps(self._state_meta(), self.get_full_state())
+                return _state.SavedState(self._state_meta(), self.get_full_state())
             except TypeError as exc:
                 raise SlaveError(f"the state of this slave cannot be saved: {exc}") from None
 
@@ -327,10 +338,13 @@ class GuardMixin:
         _keep_thread_state()
 
         def restore():
-            try:
-                meta, tree = _state.loads(state)
-            except _state.StateError as exc:
-                raise SlaveError(f"not an FMU state of this FMU: {exc}") from None
+            if isinstance(state, _state.SavedState):
+                meta, tree = state.meta, _state.copy_tree(state.tree)
+            else:
+                try:
+                    meta, tree = _state.loads(state)
+                except _state.StateError as exc:
+                    raise SlaveError(f"not an FMU state of this FMU: {exc}") from None
             mine = self._state_meta()
             if meta.get("class") != mine["class"]:
                 owner = meta.get("class")
@@ -353,6 +367,11 @@ class GuardMixin:
 
     @staticmethod
     def _fmu_state_to_bytes(state) -> bytes:
+        if isinstance(state, _state.SavedState):
+            try:
+                return state.to_bytes()
+            except Exception:        # checked when it was saved: only out of memory is left
+                return b""
         return state if isinstance(state, bytes) else b""
 
     @staticmethod

@@ -6,7 +6,10 @@ only numbers, strings and arrays of numbers, and the reader (`loads`) builds not
 dicts, lists, tuples, numpy arrays and scalars, floats, ints, bools, strings and None -- no
 pickle, no class looked up by name, no eval. The objects of a model (solver steps, factorised
 matrices, ...) are turned into such plain data by the model itself (model.Solver's
-get_state_data / set_state_data), which also checks what it is given back.
+get_state_data / set_state_data), which also checks what it is given back. A state the
+host only holds (fmi2GetFMUstate, then fmi2SetFMUstate, no serialisation) stays in memory
+as a `SavedState` and is restored through `copy_tree`, the format's round trip without the
+bytes.
 
 Layout (all integers little-endian)::
 
@@ -58,7 +61,8 @@ from typing import Any, Tuple
 
 import numpy as np
 
-__all__ = ["MAGIC", "OLD_MAGIC", "FORMAT", "StateError", "dumps", "loads", "ARRAY_DTYPES"]
+__all__ = ["MAGIC", "OLD_MAGIC", "FORMAT", "StateError", "dumps", "loads", "copy_tree",
+           "SavedState", "ARRAY_DTYPES"]
 
 MAGIC = b"CONEFMU-STATE-2\n"
 OLD_MAGIC = b"CONEFMU-STATE-1\n"
@@ -84,53 +88,112 @@ def _dtype_key(arr: np.ndarray) -> str:
     return key
 
 
-class _Writer:
+class _Walk:
+    """What the format holds, walked once: `node` accepts exactly the plain data of the
+    format and raises TypeError for anything else; the subclasses say what each kind of
+    node becomes (_Writer: the JSON tree and the payload; _Copier: a copy of the data as
+    `loads` would give it back)."""
+
+    def node(self, x, depth=0):
+        if depth > MAX_DEPTH:
+            raise TypeError("the state is nested too deeply")
+        kind = type(x)                 # the exact types first: most nodes are plain floats
+        if kind is float:
+            return x if math.isfinite(x) else self.special(x)
+        if kind is str or kind is int or kind is bool or x is None:
+            return x
+        if kind is np.ndarray:
+            return self.array(x)
+        if kind is dict:
+            return self.make_dict({k if type(k) is str else self.key(k): self.node(v, depth + 1)
+                                   for k, v in x.items()})
+        if kind is list:
+            return [self.node(v, depth + 1) for v in x]
+        if kind is tuple:
+            return self.make_tuple([self.node(v, depth + 1) for v in x])
+        return self.other(x, depth)
+
+    def other(self, x, depth):
+        """Subclasses of the plain types, numpy scalars, complex numbers."""
+        if isinstance(x, str):
+            return self.text(x)
+        if isinstance(x, int) and not isinstance(x, np.integer):
+            return int(x)
+        if isinstance(x, complex) and type(x) is complex:
+            return self.make_complex(self.node(x.real), self.node(x.imag))
+        if isinstance(x, np.ndarray):
+            return self.array(x)
+        if isinstance(x, np.generic):
+            return self.scalar(x)
+        if isinstance(x, (list, tuple, dict)):
+            return self.node(list(x) if isinstance(x, list) else tuple(x) if
+                             isinstance(x, tuple) else dict(x), depth)
+        raise TypeError(f"a {type(x).__name__} cannot be saved in an FMU state (plain data "
+                        "only: dicts, lists, tuples, numpy arrays, numbers, strings, None)")
+
+    def key(self, k):
+        if not isinstance(k, str):
+            raise TypeError(f"dict keys in an FMU state must be strings, got {k!r}")
+        return self.text(k)
+
+    @staticmethod
+    def _layout(arr: np.ndarray):
+        """dtype key and order the array is written in (Fortran order kept for LAPACK's
+        factors, as pickle keeps it)."""
+        key = _dtype_key(arr)
+        if arr.ndim > MAX_NDIM:
+            raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot be saved")
+        order = "F" if (arr.ndim > 1 and arr.flags.f_contiguous and
+                        not arr.flags.c_contiguous) else "C"
+        return key, order
+
+
+class _Writer(_Walk):
     def __init__(self):
         self.arrays = []      # [dtype, shape, order]
         self.chunks = []
         self.size = 0
 
-    def array(self, arr: np.ndarray) -> int:
-        key = _dtype_key(arr)
-        order = "F" if (arr.ndim > 1 and arr.flags.f_contiguous and
-                        not arr.flags.c_contiguous) else "C"
+    def array(self, arr: np.ndarray):
+        key, order = self._layout(arr)
         data = np.asarray(arr, dtype=ARRAY_DTYPES[key]).tobytes(order=order)
-        if arr.ndim > MAX_NDIM:
-            raise TypeError(f"arrays of more than {MAX_NDIM} dimensions cannot be saved")
         self.arrays.append([key, list(arr.shape), order])
         pad = -len(data) % 8
         self.chunks.append(data + b"\0" * pad)
         self.size += len(data) + pad
-        return len(self.arrays) - 1
+        return {"$a": len(self.arrays) - 1}
 
-    def node(self, x, depth=0):
-        if depth > MAX_DEPTH:
-            raise TypeError("the state is nested too deeply")
-        if x is None or isinstance(x, (bool, str)):
-            return x
-        if isinstance(x, int) and not isinstance(x, np.integer):
-            return x
-        if isinstance(x, float) and type(x) is float:
-            return x if math.isfinite(x) else {"$f": repr(x)}
-        if isinstance(x, complex) and type(x) is complex:
-            return {"$c": [self.node(x.real), self.node(x.imag)]}
-        if isinstance(x, np.ndarray):
-            return {"$a": self.array(x)}
-        if isinstance(x, np.generic):
-            return {"$s": self.array(np.asarray(x))}
-        if isinstance(x, list):
-            return [self.node(v, depth + 1) for v in x]
-        if isinstance(x, tuple):
-            return {"$t": [self.node(v, depth + 1) for v in x]}
-        if isinstance(x, dict):
-            out = {}
-            for k, v in x.items():
-                if not isinstance(k, str):
-                    raise TypeError(f"dict keys in an FMU state must be strings, got {k!r}")
-                out[k] = self.node(v, depth + 1)
-            return {"$d": out}
-        raise TypeError(f"a {type(x).__name__} cannot be saved in an FMU state (plain data "
-                        "only: dicts, lists, tuples, numpy arrays, numbers, strings, None)")
+    def scalar(self, x):
+        return {"$s": self.array(np.asarray(x))["$a"]}
+
+    text = staticmethod(lambda x: x)
+
+    def special(self, x):
+        return {"$f": repr(x)}
+
+    def make_complex(self, re, im):
+        return {"$c": [re, im]}
+
+    def make_tuple(self, items):
+        return {"$t": items}
+
+    def make_dict(self, items):
+        return {"$d": items}
+
+
+class _Copier(_Walk):
+    def array(self, arr: np.ndarray):
+        key, order = self._layout(arr)
+        return np.array(arr, dtype=ARRAY_DTYPES[key], order=order)
+
+    def scalar(self, x):
+        return np.asarray(x, dtype=ARRAY_DTYPES[self._layout(np.asarray(x))[0]])[()]
+
+    text = staticmethod(str.__str__)      # a str subclass as the str JSON would give back
+    special = staticmethod(float)
+    make_complex = staticmethod(complex)
+    make_tuple = staticmethod(tuple)
+    make_dict = staticmethod(lambda items: items)
 
 
 def dumps(meta: dict, tree: Any) -> bytes:
@@ -143,6 +206,32 @@ def dumps(meta: dict, tree: Any) -> bytes:
     payload = b"".join(writer.chunks)
     digest = hashlib.sha256(header + payload).digest()
     return _PREFIX.pack(MAGIC, len(header), len(payload), digest) + header + payload
+
+
+def copy_tree(tree: Any) -> Any:
+    """``loads(dumps(meta, tree))[1]`` without the bytes: a copy of the plain data, of the
+    same types and values (arrays in the dtype and order the format keeps; numpy scalars,
+    ints, floats, strings as `loads` builds them), TypeError for what `dumps` refuses. For
+    the states an instance holds in memory (`SavedState`), restored again and again."""
+    return _Copier().node(tree)
+
+
+class SavedState:
+    """An FMU state as fmi2GetFMUstate hands it to the host (an opaque pointer to it): the
+    writer's meta and a private copy of its plain data, written to bytes only if the host
+    serialises it (fmi2SerializedFMUstateSize and fmi2SerializeFMUstate each ask for the
+    bytes; they are written once). A restore in the same process copies the data again and
+    checks it as one from bytes, without encoding and decoding it."""
+
+    __slots__ = ("meta", "tree", "_bytes")
+
+    def __init__(self, meta: dict, tree: Any):
+        self.meta, self.tree, self._bytes = dict(meta), copy_tree(tree), None
+
+    def to_bytes(self) -> bytes:
+        if self._bytes is None:
+            self._bytes = dumps(self.meta, self.tree)
+        return self._bytes
 
 
 # ------------------------------------------------------------------------------ reading

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from typing import Any, Callable, Dict, Optional, Union
 
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Variability
@@ -144,9 +145,19 @@ class VariablesMixin:
 
         Default: the values of all registered variables.  Subclasses with hidden state
         extend the dict (``state = super().get_full_state(); state["y"] = self._y``).
-        No copying needed: the dict is written to bytes immediately.
+        No copying needed: the plumbing copies it when the state is saved (the host holds
+        a state.SavedState) and again for each restore, so a slave may keep and change in
+        place what set_full_state gives it.
         """
         return {"variables": {v.name: v.getter() for v in self.vars.values()}}
+
+    def _variables_by_name(self) -> Dict[str, ScalarVariable]:
+        # made again only if variables were registered since (an iterating master restores
+        # a state every step)
+        cached = getattr(self, "_fmi_by_name", None)
+        if cached is None or len(cached) != len(self.vars):
+            cached = self._fmi_by_name = {v.name: v for v in self.vars.values()}
+        return cached
 
     def set_full_state(self, state: Dict[str, Any]) -> None:
         """Inverse of :meth:`get_full_state` (variables without setter are skipped).
@@ -159,8 +170,8 @@ class VariablesMixin:
         variables = state.get("variables") if isinstance(state, dict) else None
         if not isinstance(variables, dict):
             raise SlaveError("FMU state: no 'variables'")
-        by_name = {v.name: v for v in self.vars.values()}
-        unknown = sorted(set(variables) - set(by_name))
+        by_name = self._variables_by_name()
+        unknown = sorted(set(variables) - by_name.keys())
         if unknown:
             raise SlaveError(f"FMU state: unknown variables {unknown[:5]}")
         checked = []
@@ -177,8 +188,8 @@ class VariablesMixin:
 
 def _value_fits(var: ScalarVariable, value) -> bool:
     """Whether a restored value has the type of the variable (numpy scalars accepted)."""
-    import numbers
-
+    if type(value) is float and type(var) is Real and math.isfinite(value):
+        return True              # most of them; the ABC checks below cost ~1 us each
     if isinstance(var, Boolean):
         return isinstance(value, bool)
     if isinstance(value, bool):

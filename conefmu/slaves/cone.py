@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pythonfmu.enums import Fmi2Causality
 
 from conefmu.fmi import DefaultExperiment, FmiSlave, SlaveError, StepDiscard
 
@@ -336,7 +337,7 @@ class ConeFMUBase(FmiSlave):
         solver = state["solver"]
         if solver is not None and not isinstance(solver, dict):
             raise SlaveError("FMU state: solver is not a solver state")
-        params = [v for v in self.vars.values() if v.causality.name == "parameter"]
+        params = [v for v in self.vars.values() if v.causality is Fmi2Causality.parameter]
         before = [v.getter() for v in params]
         super().set_full_state(state)                   # checked; sets the parameters
         self.experiment_start = start

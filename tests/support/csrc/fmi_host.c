@@ -20,6 +20,9 @@
  *                     by fmi2GetFMUstate, then restored (fmi2SetFMUstate, VAR set back) and
  *                     made with VAR as it was: an iterating master's pattern; the outputs
  *                     must be those of a run without --retry
+ *   --through-bytes   with --retry, the saved state is serialised (fmi2SerializedFMUstateSize,
+ *                     fmi2SerializeFMUstate), freed, and the state restored is the one
+ *                     fmi2DeSerializeFMUstate makes of those bytes: a checkpoint
  * Output (stdout, line buffered): the FMU's log as "LOG <instance> <status> <category>:
  * <message>", "FAIL <instance> <function> <status>" for each failed call, then per instance
  * "OUT <instance> <name> <value>" for every Real and Integer output, "DONE <instance> <t>".
@@ -80,6 +83,9 @@ typedef struct {
     fmi2Status (*getFMUstate)(fmi2Component, void**);
     fmi2Status (*setFMUstate)(fmi2Component, void*);
     fmi2Status (*freeFMUstate)(fmi2Component, void**);
+    fmi2Status (*serializedFMUstateSize)(fmi2Component, void*, size_t*);
+    fmi2Status (*serializeFMUstate)(fmi2Component, void*, char*, size_t);
+    fmi2Status (*deSerializeFMUstate)(fmi2Component, const char*, size_t, void**);
 } Fmi2Api;
 
 static const char* status_name(int s)
@@ -92,6 +98,7 @@ static const char* status_name(int s)
 static int opt_quiet = 0, opt_logging = 1, opt_free = 1, opt_free_fatal = 0;
 static int opt_finalize = 0, opt_dlclose = 1;
 static const char* opt_retry = NULL;      /* VAR=DELTA */
+static int opt_through_bytes = 0;
 
 /* ---- the model description, parsed just enough ---- */
 typedef enum { T_REAL, T_INTEGER, T_BOOLEAN, T_STRING, T_OTHER } VarType;
@@ -297,6 +304,22 @@ static void start(Instance* in, int index)
     check(in, "fmi2ExitInitializationMode", api.exitInitializationMode(in->c));
 }
 
+/* --through-bytes: *state replaced by the state deserialised from its bytes. */
+static int through_bytes(Instance* in, void** state)
+{
+    size_t size = 0;
+    if (check(in, "fmi2SerializedFMUstateSize",
+              api.serializedFMUstateSize(in->c, *state, &size))) return 1;
+    char* bytes = malloc(size ? size : 1);
+    if (check(in, "fmi2SerializeFMUstate", api.serializeFMUstate(in->c, *state, bytes, size)))
+        return 1;
+    if (check(in, "fmi2FreeFMUstate", api.freeFMUstate(in->c, state))) return 1;
+    *state = NULL;
+    fmi2Status s = api.deSerializeFMUstate(in->c, bytes, size, state);
+    free(bytes);
+    return check(in, "fmi2DeSerializeFMUstate", s);
+}
+
 /* The trial of --retry: VAR + DELTA from a saved state, then the state and VAR restored. */
 static int retry(Instance* in, double t)
 {
@@ -315,6 +338,7 @@ static int retry(Instance* in, double t)
     void* saved = NULL;
     if (check(in, "fmi2GetReal", api.getReal(in->c, &v->vr, 1, &x))) return 1;
     if (check(in, "fmi2GetFMUstate", api.getFMUstate(in->c, &saved))) return 1;
+    if (opt_through_bytes && through_bytes(in, &saved)) return 1;
     trial = x + strtod(eq + 1, NULL);
     if (check(in, "fmi2SetReal", api.setReal(in->c, &v->vr, 1, &trial))) return 1;
     fmi2Status s = api.doStep(in->c, t, step_size, 1);
@@ -448,6 +472,7 @@ int main(int argc, char** argv)
         else if (!strcmp(a, "--free-fatal")) opt_free_fatal = 1;
         else if (!strcmp(a, "--finalize")) opt_finalize = 1;
         else if (!strcmp(a, "--no-dlclose")) opt_dlclose = 0;
+        else if (!strcmp(a, "--through-bytes")) opt_through_bytes = 1;
         else if (!strcmp(a, "--retry") && i + 1 < argc && strchr(argv[i + 1], '='))
             opt_retry = argv[++i];
         else if (strchr(a, '=')) overrides[n_overrides++] = argv[i];
@@ -484,6 +509,9 @@ int main(int argc, char** argv)
     api.getFMUstate = symbol(lib, "fmi2GetFMUstate", opt_retry != NULL);
     api.setFMUstate = symbol(lib, "fmi2SetFMUstate", opt_retry != NULL);
     api.freeFMUstate = symbol(lib, "fmi2FreeFMUstate", opt_retry != NULL);
+    api.serializedFMUstateSize = symbol(lib, "fmi2SerializedFMUstateSize", opt_through_bytes);
+    api.serializeFMUstate = symbol(lib, "fmi2SerializeFMUstate", opt_through_bytes);
+    api.deSerializeFMUstate = symbol(lib, "fmi2DeSerializeFMUstate", opt_through_bytes);
 
     Instance* ins = calloc((size_t)n, sizeof(Instance));
     if (!strcmp(threads, "main")) {
