@@ -143,13 +143,17 @@ class VariablesMixin:
         lists, tuples, numpy arrays and scalars (numeric), floats, ints, bools, strings and
         None -- no other objects (state.py writes nothing else).
 
-        Default: the values of all registered variables.  Subclasses with hidden state
-        extend the dict (``state = super().get_full_state(); state["y"] = self._y``).
+        Default: the values of the variables a restore can set (parameters and inputs;
+        an output is what the slave computes from its state, and set_full_state skips it:
+        ConeFMU's 54 outputs were two thirds of the nodes of its state).  Subclasses with
+        hidden state extend the dict (``state = super().get_full_state(); state["y"] =
+        self._y``).
         No copying needed: the plumbing copies it when the state is saved (the host holds
         a state.SavedState) and again for each restore, so a slave may keep and change in
         place what set_full_state gives it.
         """
-        return {"variables": {v.name: v.getter() for v in self.vars.values()}}
+        return {"variables": {v.name: v.getter() for v in self.vars.values()
+                              if v.setter is not None}}
 
     def _variables_by_name(self) -> Dict[str, ScalarVariable]:
         # made again only if variables were registered since (an iterating master restores

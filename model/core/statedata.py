@@ -14,7 +14,7 @@ import numbers
 
 import numpy as np
 
-__all__ = ["fields", "real", "optional_real", "count", "text", "array"]
+__all__ = ["fields", "real", "optional_real", "count", "text", "shaped", "array"]
 
 
 def fields(what: str, data, names) -> dict:
@@ -65,12 +65,10 @@ _all = np.logical_and.reduce     # ndarray.all without its Python wrapper (~1 us
 _ITEMSIZE = {"f": (8,), "c": (16,), "i": (4, 8), "u": (1,), "b": (1,)}
 
 
-def array(what: str, x, shape, kinds: str = "f") -> np.ndarray:
-    """A copy of x, a numpy array of the given shape (None: any size on that axis) and dtype
-    kind (f float64, c complex128, i int32/int64, u uint8, b bool), finite if floating. A
-    copy (in x's memory order), so what is built from a state never shares memory with it:
-    the same state can be restored again, and a stepper takes what it is given as its own
-    (Stepper.adopt_state) without a deep copy."""
+def shaped(what: str, x, shape, kinds: str = "f") -> np.ndarray:
+    """x itself, checked to be a numpy array of the given shape (None: any size on that
+    axis) and dtype kind (f float64, c complex128, i int32/int64, u uint8, b bool): for what
+    `array` has checked and copied already, looked at again for its place in the state."""
     if not isinstance(x, np.ndarray):
         raise TypeError(f"{what}: expected a numpy array, got {type(x).__name__}")
     kind = x.dtype.kind
@@ -79,6 +77,15 @@ def array(what: str, x, shape, kinds: str = "f") -> np.ndarray:
     if x.shape != shape and (x.ndim != len(shape) or any(
             n is not None and n != m for n, m in zip(shape, x.shape, strict=True))):
         raise ValueError(f"{what}: shape {x.shape} is not {tuple(shape)}")
-    if kind in "fc" and not _all(np.isfinite(x), axis=None):
+    return x
+
+
+def array(what: str, x, shape, kinds: str = "f") -> np.ndarray:
+    """A copy of x, a numpy array as `shaped` checks it, finite if floating. A copy (in x's
+    memory order), so what is built from a state never shares memory with it: the same
+    state can be restored again, and a stepper takes what it is given as its own
+    (Stepper.adopt_state) without a deep copy."""
+    shaped(what, x, shape, kinds)
+    if x.dtype.kind in "fc" and not _all(np.isfinite(x), axis=None):
         raise ValueError(f"{what}: values that are not finite")
     return x.copy(order="K")

@@ -181,6 +181,7 @@ class InputSpeed(Motion):
 
 # Pieces a restore appends one by one at most (more: all built again at once, in numpy).
 _APPEND_AT_MOST = 64
+_all = np.logical_and.reduce          # ndarray.all without its Python wrapper
 
 
 @dataclass
@@ -316,11 +317,13 @@ class Pieces:
         pieces (breaks, coef) (the number of pieces they share otherwise)."""
         n = min(len(self.coef), len(coef))
         b = self.break_array
-        same = (b[1:n + 1] == np.asarray(breaks[1:n + 1], dtype=float)) & \
-            (self.coef[:n] == np.asarray(coef)[:n]).all(axis=1)
         if len(breaks) and b[0] != breaks[0]:
             return 0
-        return int(n if same.all() else np.argmin(same))
+        b_old, b_new = b[1:n + 1], np.asarray(breaks[1:n + 1], dtype=float)
+        c_old, c_new = self.coef[:n], np.asarray(coef)[:n]
+        if _all(b_old == b_new, axis=None) and _all(c_old == c_new, axis=None):
+            return n            # an iterating master's restore: one flat pass, no row sums
+        return int(np.argmin((b_old == b_new) & (c_old == c_new).all(axis=1)))
 
     @property
     def end(self) -> float:

@@ -149,11 +149,11 @@ def _parts(what, parts, n):
     if not (isinstance(parts, tuple) and len(parts) in (4, 5)):
         raise ValueError(f"{what}: not the Jacobian's parts (a', M0, u, g[, w])")
     statedata.real(f"{what} a'", parts[0])
-    statedata.array(f"{what} M0", parts[1], (N, N))
-    statedata.array(f"{what} u", parts[2], (n,))
-    statedata.array(f"{what} g", parts[3], (n,))
+    statedata.shaped(f"{what} M0", parts[1], (N, N))
+    statedata.shaped(f"{what} u", parts[2], (n,))
+    statedata.shaped(f"{what} g", parts[3], (n,))
     if len(parts) == 5:
-        statedata.array(f"{what} w", parts[4], (N,))
+        statedata.shaped(f"{what} w", parts[4], (N,))
     return parts
 
 
@@ -220,19 +220,19 @@ def stepper_from_data(stepper, data) -> dict:
 def _check_fields(d: dict, n: int, name: str) -> None:
     """The fields every stepper of the Stepper contract has, and Radau IIA's."""
     statedata.real("stepper a", d["a"], 0.0, 1.0)
-    statedata.array("stepper y", d["y"], (n,))
+    statedata.shaped("stepper y", d["y"], (n,))
     for key in ("nsteps", "nfev", "njev", "nlu", "nrejected", "n_steps", "k_step", "n"):
         if key in d:
             statedata.count(f"stepper {key}", d[key])
     if "n" in d and d["n"] != n:
         raise ValueError(f"stepper n = {d['n']!r}, not {n}")
     if "f" in d:
-        statedata.array("stepper f", d["f"], (n,))
+        statedata.shaped("stepper f", d["f"], (n,))
     for key in ("h", "h_prev", "h_lu"):
         if d.get(key) is not None and not statedata.real(f"stepper {key}", d[key]) > 0:
             raise ValueError(f"stepper {key} = {d[key]!r} is not a step size > 0")
     if d.get("Z_prev") is not None:
-        statedata.array("stepper Z_prev", d["Z_prev"], (None, n))
+        statedata.shaped("stepper Z_prev", d["Z_prev"], (None, n))
     if "end" in d and not isinstance(d["end"], Point):
         raise TypeError("stepper end: not a Point")
     if isinstance(d.get("end"), Point) and len(d["end"].y) != n:
@@ -254,7 +254,7 @@ def _check_fields(d: dict, n: int, name: str) -> None:
         if backend == "compiled":
             _parts("stepper J", J, n)
         else:
-            statedata.array("stepper J", J, (n, n))
+            statedata.shaped("stepper J", J, (n, n))
     if LU is None:
         return
     if backend == "compiled":
@@ -266,8 +266,8 @@ def _check_fields(d: dict, n: int, name: str) -> None:
     for i, pair in enumerate(LU):
         if not (isinstance(pair, tuple) and len(pair) == 2):
             raise ValueError(f"stepper LU {i}: not (lu, piv)")
-        statedata.array(f"stepper LU {i}", pair[0], (n, n), "fc")
-        piv = statedata.array(f"stepper LU {i} pivots", pair[1], (n,), "i")
+        statedata.shaped(f"stepper LU {i}", pair[0], (n, n), "fc")
+        piv = statedata.shaped(f"stepper LU {i} pivots", pair[1], (n,), "i")
         if not ((piv >= 0) & (piv < n)).all():
             raise ValueError(f"stepper LU {i}: pivot indices out of range")
 
