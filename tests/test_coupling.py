@@ -400,3 +400,39 @@ def test_iterated_step_that_cannot_converge_is_reported_not_hidden():
                           tol=1e-30)
     assert run.diverged and "CouplingError" in run.reason and "cone steps" in run.reason, \
         run.reason
+
+
+def test_iterated_step_restores_before_every_trial_but_the_first():
+    """A restore costs about a step (bench/fmu_state_instructions.py): the first trial runs
+    from where both sides were saved, every later one from the restored state, and each
+    starts from the saved state (stand-ins that record it: a cone whose momentum is linear in
+    the end speed, a body of mass M, so the root is known: W = (V0 + g h + k V0 / M) /
+    (1 + k / M))."""
+
+    class Side:
+        def __init__(self):
+            self.out, self.at, self.restores = {"P_fe": 0.0}, "saved", 0
+
+        def get_state(self):
+            return self.at
+
+        def set_state(self, state):
+            self.at, self.restores = state, self.restores + 1
+
+        def step(self, t0, t1, V0, V_end):
+            assert self.at == "saved", "a trial that does not start from the saved state"
+            self.out, self.at = {"P_fe": 40.0 * (V_end - V0)}, "stepped"
+            return self.out
+
+    class Body(Side):
+        V = 6.0
+
+        def step(self, t0, h, F):
+            assert self.at == "saved", "a trial that does not start from the saved state"
+            self.V, self.at = 6.0 + (9.81 - F / 25.0) * h, "stepped"
+
+    side, body, h = Side(), Body(), 1e-3
+    n, _ = cp.iterated_step(side, body, 0.0, h, 6.1, -1.0, 1e-12)
+    assert n >= 3 and side.restores == body.restores == n - 1
+    k = 40.0                              # dP_fe/dW [kg]
+    assert body.V == pytest.approx((6.0 + 9.81 * h + k * 6.0 / 25.0) / (1 + k / 25.0), rel=1e-12)

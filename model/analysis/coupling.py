@@ -203,8 +203,9 @@ def iterated_step(side, body, t0: float, t1: float, guess: float, slope: float,
     the cone driven with V linear from the body's V(t0) to W over the step, the body with
     the step's mean force, the momentum the water and the shell took over it, so that
     M V + P_fe grows by M g h exactly, as in the monolithic model (M34) (docs/coupling.md
-    §5). Each evaluation restarts both sides from their saved states (a master's
-    fmi2GetFMUstate / fmi2SetFMUstate). Secant iterations from `guess` with the slope dr/dW
+    §5). Each evaluation but the first restarts both sides from their saved states (a
+    master's fmi2GetFMUstate / fmi2SetFMUstate; the first runs from where they were saved,
+    which a restore would give to the last bit at the price of a step). Secant iterations from `guess` with the slope dr/dW
     `slope` (the last step's, carried over: an interface quasi-Newton method of one
     unknown) until |r| <= tol [m/s]; a trial on which the cone breaks down (WagnerBreakdown:
     a speed far off) is retried halfway back to the last speed that ran. Returns (cone
@@ -214,9 +215,13 @@ def iterated_step(side, body, t0: float, t1: float, guess: float, slope: float,
     cone_state, body_state = side.get_state(), body.get_state()
     V0, P0 = body.V, side.out["P_fe"]
 
+    moved = []
+
     def residual(W):
-        side.set_state(cone_state)
-        body.set_state(body_state)
+        if moved:
+            side.set_state(cone_state)
+            body.set_state(body_state)
+        moved.append(W)
         out = side.step(t0, t1, V0, V_end=W)
         body.step(t0, h, F=(out["P_fe"] - P0) / h)
         return body.V - W
