@@ -311,9 +311,11 @@ static int through_bytes(Instance* in, void** state)
     if (check(in, "fmi2SerializedFMUstateSize",
               api.serializedFMUstateSize(in->c, *state, &size))) return 1;
     char* bytes = malloc(size ? size : 1);
-    if (check(in, "fmi2SerializeFMUstate", api.serializeFMUstate(in->c, *state, bytes, size)))
+    if (check(in, "fmi2SerializeFMUstate", api.serializeFMUstate(in->c, *state, bytes, size)) ||
+        check(in, "fmi2FreeFMUstate", api.freeFMUstate(in->c, state))) {
+        free(bytes);
         return 1;
-    if (check(in, "fmi2FreeFMUstate", api.freeFMUstate(in->c, state))) return 1;
+    }
     *state = NULL;
     fmi2Status s = api.deSerializeFMUstate(in->c, bytes, size, state);
     free(bytes);
