@@ -205,12 +205,12 @@ def iterated_step(side, body, t0: float, t1: float, guess: float, slope: float,
     M V + P_fe grows by M g h exactly, as in the monolithic model (M34) (docs/coupling.md
     §5). Each evaluation but the first restarts both sides from their saved states (a
     master's fmi2GetFMUstate / fmi2SetFMUstate; the first runs from where they were saved,
-    which a restore would give to the last bit at the price of a step). Secant iterations from `guess` with the slope dr/dW
-    `slope` (the last step's, carried over: an interface quasi-Newton method of one
-    unknown) until |r| <= tol [m/s]; a trial on which the cone breaks down (WagnerBreakdown:
-    a speed far off) is retried halfway back to the last speed that ran. Returns (cone
-    steps taken, the last secant slope); CouplingError if max_iter steps leave |r| > tol,
-    the cone's error if it breaks down at the step's start speed."""
+    which a restore would give to the last bit at the price of a step). Secant iterations
+    from `guess` with the slope dr/dW `slope` (the last step's, carried over: an interface
+    quasi-Newton method of one unknown) until |r| <= tol [m/s]; a trial on which the cone
+    breaks down (WagnerBreakdown: a speed far off) is retried halfway back to the last speed
+    that ran. Returns (cone steps taken, the last secant slope); CouplingError if max_iter
+    steps leave |r| > tol, the cone's error if it breaks down at the step's start speed."""
     h = t1 - t0
     cone_state, body_state = side.get_state(), body.get_state()
     V0, P0 = body.V, side.out["P_fe"]
