@@ -57,9 +57,8 @@ sys.path.insert(0, str(ROOT / "bench"))
 # It sets the parameters itself rather than through conefmu.cosim's _FmpySlave: a process
 # imports a module name once, and importing conefmu there would make the FMU run this tree's
 # copy instead of its own (bench_fmu_step.py's rule), which an A/B of two builds must avoid.
-_CHILD = r"""
+CHILD_OPEN = r"""
 import os, subprocess, sys
-sys.path.insert(0, {bench!r})
 import fmpy
 from fmpy.fmi2 import FMU2Slave
 unzip = fmpy.extract({fmu!r}, unzipdir={unzip!r})
@@ -83,6 +82,10 @@ for name, value in {settings!r}.items():
     else:
         fmu.setReal([var.valueReference], [float(value)])
 fmu.exitInitializationMode()
+"""
+
+# What is counted (after CHILD_OPEN, whose instance it steps).
+_CHILD = CHILD_OPEN + r"""
 def step(k):
     fmu.doStep(currentCommunicationPoint=k * {h!r}, communicationStepSize={h!r})
     fmu.getReal(vr)
@@ -104,7 +107,7 @@ def count(fmu: Path, steps: int, step_s: float, work: Path, settings=None, skip:
     of fmi2DoStep)."""
     work.mkdir(parents=True, exist_ok=True)
     script = work / "child.py"
-    script.write_text(_CHILD.format(bench=str(ROOT / "bench"), fmu=str(fmu),
+    script.write_text(_CHILD.format(fmu=str(fmu),
                                     unzip=str(work / "unzip"), h=step_s, n=steps, skip=skip,
                                     settings=dict(settings or {})))
     out = work / "callgrind.out"

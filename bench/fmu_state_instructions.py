@@ -30,32 +30,18 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))
-from fmu_instructions import need_valgrind, this_tree_fmu  # noqa: E402
+from fmu_instructions import CHILD_OPEN, need_valgrind, this_tree_fmu  # noqa: E402
 from restore_instructions import callgrind_total  # noqa: E402
 
-_CHILD = r"""
-import os, subprocess, sys
-import fmpy
-from fmpy.fmi2 import FMU2Slave
-unzip = fmpy.extract({fmu!r}, unzipdir={unzip!r})
-md = fmpy.read_model_description(unzip)
-vr = {{v.name: v.valueReference for v in md.modelVariables}}
-out = [v.valueReference for v in md.modelVariables
-       if v.causality == "output" and v.type == "Real"]
-fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="i0")
-fmu.instantiate(loggingOn=False)
-fmu.setupExperiment(startTime=0.0)
-fmu.enterInitializationMode()
-fmu.setString([vr["motion"]], ["input"])
-fmu.setInteger([vr["N"]], [{N}])
-fmu.setReal([vr["V_in"]], [12.0])
-fmu.exitInitializationMode()
+# After CHILD_OPEN (fmu_instructions.py: the instance initialised with the settings; vr the
+# Real outputs, byname the variables).
+_COUNTED = r"""
+V_in = byname["V_in"].valueReference
 h = 1e-5
 def step(k):
-    fmu.setReal([vr["V_in"]], [12.0])
+    fmu.setReal([V_in], [12.0])
     fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
-    fmu.getReal(out)
+    fmu.getReal(vr)
 for k in range({steps}):
     step(k)
 for _ in range(3):                     # warm: the stepper template, the caches
@@ -96,8 +82,10 @@ def main(argv=None) -> int:
         fmu = Path(args.fmu) if args.fmu else this_tree_fmu(tmp)
         counts = {}
         for mode in MODES:
-            script = _CHILD.format(fmu=str(fmu), unzip=str(tmp / f"unzip-{mode}"), N=args.N,
-                                   steps=args.steps, mode=mode)
+            settings = {"motion": "input", "N": str(args.N), "V_in": "12.0"}
+            script = CHILD_OPEN.format(fmu=str(fmu), unzip=str(tmp / f"unzip-{mode}"),
+                                       settings=settings) + \
+                _COUNTED.format(steps=args.steps, mode=mode)
             counts[mode] = callgrind_total(script, tmp, mode) // 10
             print(f"  {mode:<13}{counts[mode]:14,d} instructions", flush=True)
     counts["step"] = counts.pop("set_and_step") - counts["set"]

@@ -233,23 +233,33 @@ class GuardMixin:
     # reference, one of another type, a getter that raises) goes through pythonfmu's loop
     # again, which gives its exact error and the guard's log.
 
+    def _derived(self, key, build: Callable):
+        """build(), kept until more variables are registered (all are, by the constructor):
+        what is made from the variables for every call (getter tables, the fingerprint of
+        a saved state, the variables by name)."""
+        cache = self._fmi_derived
+        if cache is None or cache[0] != len(self.vars):
+            cache = self._fmi_derived = (len(self.vars), {})
+        value = cache[1].get(key)
+        if value is None:
+            value = cache[1][key] = build()
+        return value
+
     def _fast_getters(self, var_cls) -> dict:
-        fast = self._fmi_fast
-        if fast is None or fast[0] != len(self.vars):
-            fast = self._fmi_fast = (len(self.vars), {})
-        table = fast[1].get(var_cls)
-        if table is None:
-            convert = {Real: float, Integer: int, Boolean: bool, String: str}[var_cls]
-            table = fast[1][var_cls] = {}
-            for vr, var in self.vars.items():
-                if type(var) is not var_cls:
-                    continue
-                getter = var.getter
-                if var_cls is Real and isinstance(getter, functools.partial) and \
-                        getattr(getter.func, "__self__", None) is self.output_values:
-                    table[vr] = getter                       # a slot: already a float
-                else:
-                    table[vr] = lambda g=getter, c=convert: c(g())
+        return self._derived(var_cls, lambda: self._getter_table(var_cls))
+
+    def _getter_table(self, var_cls) -> dict:
+        convert = {Real: float, Integer: int, Boolean: bool, String: str}[var_cls]
+        table = {}
+        for vr, var in self.vars.items():
+            if type(var) is not var_cls:
+                continue
+            getter = var.getter
+            if var_cls is Real and isinstance(getter, functools.partial) and \
+                    getattr(getter.func, "__self__", None) is self.output_values:
+                table[vr] = getter                       # a slot: already a float
+            else:
+                table[vr] = lambda g=getter, c=convert: c(g())
         return table
 
     def _get(self, phase: str, var_cls, slow, vrs):
@@ -310,18 +320,14 @@ class GuardMixin:
         types, causalities in value-reference order), which tells builds apart whose class
         names agree (ConeFMU with N_max = 8 and 20)."""
         return {"class": type(self).__qualname__, "phase": self._fmi_phase,
-                "variables": self._variables_fingerprint()}
+                "variables": self._derived("fingerprint", self._variables_fingerprint)}
 
     def _variables_fingerprint(self) -> str:
-        # the variables are all registered by the constructor: hashed once per instance
-        fingerprint = getattr(self, "_fingerprint", None)
-        if fingerprint is None:
-            import hashlib
+        import hashlib
 
-            text = "\n".join(f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
-                             for vr, var in self.vars.items())
-            fingerprint = self._fingerprint = hashlib.sha256(text.encode()).hexdigest()[:32]
-        return fingerprint
+        text = "\n".join(f"{vr} {var.name} {type(var).__name__} {var.causality.name}"
+                         for vr, var in self.vars.items())
+        return hashlib.sha256(text.encode()).hexdigest()[:32]
 
     def _get_fmu_state(self):
         _keep_thread_state()

@@ -91,7 +91,7 @@ class FmiSlave(GuardMixin, VariablesMixin, XmlMixin, Fmi2Slave):
         # Real outputs declared with slot=k read output_values[k]; the slave sets them all
         # at once with publish(). One list for the instance's life: the getters hold it.
         self.output_values: list = []
-        self._fmi_fast: Optional[tuple] = None  # (number of variables, {type: {vr: getter}})
+        self._fmi_derived: Optional[tuple] = None  # (number of variables, {key: value})
         # fmi2Instantiate: a newly loaded library (a new extraction of an FMU has its own
         # interpreter state) gets its exit hook.  The instance also exists at build time
         # (pythonfmu instantiates it to write the XML), where no library is loaded.

@@ -155,14 +155,6 @@ class VariablesMixin:
         return {"variables": {v.name: v.getter() for v in self.vars.values()
                               if v.setter is not None}}
 
-    def _variables_by_name(self) -> Dict[str, ScalarVariable]:
-        # made again only if variables were registered since (an iterating master restores
-        # a state every step)
-        cached = getattr(self, "_fmi_by_name", None)
-        if cached is None or len(cached) != len(self.vars):
-            cached = self._fmi_by_name = {v.name: v for v in self.vars.values()}
-        return cached
-
     def set_full_state(self, state: Dict[str, Any]) -> None:
         """Inverse of :meth:`get_full_state` (variables without setter are skipped).
 
@@ -174,7 +166,7 @@ class VariablesMixin:
         variables = state.get("variables") if isinstance(state, dict) else None
         if not isinstance(variables, dict):
             raise SlaveError("FMU state: no 'variables'")
-        by_name = self._variables_by_name()
+        by_name = self._derived("by_name", lambda: {v.name: v for v in self.vars.values()})
         unknown = sorted(set(variables) - by_name.keys())
         if unknown:
             raise SlaveError(f"FMU state: unknown variables {unknown[:5]}")

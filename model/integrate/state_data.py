@@ -131,7 +131,7 @@ def _matrices_from_data(what, d) -> kernel.IterationMatrices:
     if not (isinstance(N, int) and 1 <= N <= N_MAX and isinstance(K, int) and 1 <= K <= 64):
         raise ValueError(f"{what}: N = {N!r}, K = {K!r} out of range")
     it = kernel.IterationMatrices(**{k: args[k] for k in names})
-    buf = statedata.array(f"{what} buf", d["buf"], (len(it.buf),), "u")
+    buf = statedata.shaped(f"{what} buf", d["buf"], (len(it.buf),), "u")   # copied below
     it.buf[:] = buf
     for name in it.offsets:
         view = it.view(name)
