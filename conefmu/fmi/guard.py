@@ -233,8 +233,8 @@ class GuardMixin:
     # reference, one of another type, a getter that raises) goes through pythonfmu's loop
     # again, which gives its exact error and the guard's log.
 
-    def _derived(self, key, build: Callable):
-        """build(), kept until more variables are registered (all are, by the constructor):
+    def _derived(self, key, build: Callable, *args):
+        """build(*args), kept until more variables are registered (all are, by the constructor):
         what is made from the variables for every call (getter tables, the fingerprint of
         a saved state, the variables by name)."""
         cache = self._fmi_derived
@@ -242,11 +242,11 @@ class GuardMixin:
             cache = self._fmi_derived = (len(self.vars), {})
         value = cache[1].get(key)
         if value is None:
-            value = cache[1][key] = build()
+            value = cache[1][key] = build(*args)
         return value
 
     def _fast_getters(self, var_cls) -> dict:
-        return self._derived(var_cls, lambda: self._getter_table(var_cls))
+        return self._derived(var_cls, self._getter_table, var_cls)     # every getReal: no lambda
 
     def _getter_table(self, var_cls) -> dict:
         convert = {Real: float, Integer: int, Boolean: bool, String: str}[var_cls]
