@@ -354,3 +354,23 @@ def test_array_addresses_are_numpys_and_never_outlive_a_copy():
         assert other.args()[0] == other.buf.ctypes.data
         assert other.args()[2:] == tuple(a - first[0] + other.buf.ctypes.data
                                          for a in first[2:])
+
+
+def test_the_addresses_a_backend_holds_are_its_own_after_a_copy():
+    """A compiled backend's hydrodynamic tables, method constants and motion are given to the
+    C as addresses: a deep copy or a pickle of a running solver takes them again from its
+    own arrays (a deep-copied solver whose original was dropped read freed memory and could
+    crash the process)."""
+    import copy
+    import pickle
+    solver = model.Solver(model.Cone.case1(), 8, motion=model.FreeDrop(5.0))
+    solver.advance_to(0.3 * model.Cone.case1().T_sc)
+    for other in (copy.deepcopy(solver), pickle.loads(pickle.dumps(solver))):
+        backend = other.stepper.backend
+        assert backend.name == "compiled"
+        hy, meth, mo = backend.hydro, backend.method, backend.motion
+        assert hy.tables + (hy.Kalpha,) == tuple(a.ctypes.data for a in hy.arrays)
+        assert tuple(meth.pointers) == tuple(a.ctypes.data for a in meth.arrays)
+        assert meth.address == meth.pointers.ctypes.data
+        assert mo.P_address == mo.P.ctypes.data
+        assert mo.address() != solver.stepper.backend.motion.address()

@@ -14,6 +14,7 @@ pieces added from outside) reach the kernel.
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
@@ -355,3 +356,74 @@ def test_an_input_speed_runs_alike_on_the_kernel_and_numpy(monkeypatch):
         runs[mode] = np.array(F)
     c, n = runs["compiled"], runs["numpy"]
     assert np.abs(c - n).max() <= 1e-9 * np.abs(n).max()
+
+
+def test_the_kernel_reads_the_pieces_where_they_are_now():
+    """The C reads an input's pieces in motion.Pieces' own buffers (no copy per
+    communication step): after pieces added past a doubling of the buffers (which moves
+    them) and after a restore to fewer of them, the Motion the kernel is given has
+    the count, the addresses and the values of the pieces as they are then."""
+    solver = model.Solver(CASE1, 8, motion=model.dynamics.motion.InputSpeed())
+    pieces = solver.motion.pieces
+    h = 0.01 * T1
+    compiled = None
+
+    def check():
+        c = ctypes.cast(compiled.address(), ctypes.POINTER(kernel._Motion)).contents
+        n = len(pieces.coef)
+        assert c.np == n and c.extrapolate == 1
+        breaks = np.ctypeslib.as_array(ctypes.cast(c.breaks, ctypes.POINTER(ctypes.c_double)),
+                                       (n + 1,))
+        coef = np.ctypeslib.as_array(ctypes.cast(c.coef, ctypes.POINTER(ctypes.c_double)),
+                                     (n, 4))
+        assert (breaks == pieces.break_array).all() and (coef == pieces.coef).all()
+        assert c.coef == pieces.coef.ctypes.data              # read in place, not a copy
+
+    seen = set()
+    for k in range(40):
+        solver.motion.extend(k * h, (k + 1) * h, V1 * (1.0 - 0.01 * k))
+        solver.advance_to((k + 1) * h)
+        if solver.stepper is None:                             # not in the water yet
+            continue
+        compiled = compiled or solver.stepper.backend.motion
+        check()
+        seen.add(pieces.coef.ctypes.data)
+        if k == 20:
+            state = solver.get_state_data()
+    assert len(seen) > 1                                        # the buffers did move
+    gP = np.ctypeslib.as_array(ctypes.cast(
+        ctypes.cast(compiled.address(), ctypes.POINTER(kernel._Motion)).contents.gP,
+        ctypes.POINTER(ctypes.c_double)), (8,))
+    assert (gP == solver.motion.gs * compiled.P).all()
+    solver.set_state_data(state)                                # back to fewer pieces
+    check()
+    assert len(pieces.coef) == 21
+
+
+@pytest.mark.parametrize("how", ["deepcopy", "pickle"])
+def test_a_copied_input_run_goes_on_with_its_own_pieces(how):
+    """A solver with an input, deep-copied or pickled mid-run (the kernel's Motion holds
+    addresses, which a copy must not keep: it builds its own), continues as the original
+    would have to the last bit, after the original went on with another input and was
+    dropped."""
+    import copy
+    import gc
+    import pickle
+    h = 0.02 * T1
+
+    def drive(solver, ks, scale=1.0):
+        out = []
+        for k in ks:
+            solver.motion.extend(k * h, (k + 1) * h, scale * V1 * _v(k * h / T1))
+            out.append(solver.advance_to((k + 1) * h).F)
+        return out
+
+    solver = model.Solver(CASE1, 12, rtol=1e-8, motion=model.dynamics.motion.InputSpeed())
+    drive(solver, range(30))
+    other = copy.deepcopy(solver) if how == "deepcopy" else pickle.loads(pickle.dumps(solver))
+    drive(solver, range(30, 60), 0.9)                             # moves its buffers
+    del solver
+    gc.collect()
+    fresh = model.Solver(CASE1, 12, rtol=1e-8, motion=model.dynamics.motion.InputSpeed())
+    drive(fresh, range(30))
+    assert drive(other, range(30, 60)) == drive(fresh, range(30, 60))

@@ -369,9 +369,27 @@ class StageTables(_Packed):
         self.s, self.N, self.motion, self.a = s, N, motion, a
 
 
-class HydroArrays:
+class _Addressed:
+    """Arrays held with the addresses the C is given of them. The addresses are never copied
+    or pickled, since a copy's arrays lie elsewhere (a deep-copied solver whose original was
+    dropped read freed memory): __getstate__ leaves out the attributes named in _ADDRESSES
+    and __setstate__ takes them again from the copy's own arrays (`_take`)."""
+
+    _ADDRESSES: tuple = ()
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k not in self._ADDRESSES}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._take()
+
+
+class HydroArrays(_Addressed):
     """The addresses of the arrays of a HydroTables and of K / alpha, taken once per stepper
     (whose backend holds this object and, through it, the arrays themselves)."""
+
+    _ADDRESSES = ("tables", "Kalpha")
 
     def __init__(self, hydro, Kalpha):
         coef, coef_QdQ = hydro.coef_Q, hydro.coef_QdQ
@@ -382,9 +400,12 @@ class HydroArrays:
         self.order, self.G = nb - 1, len(gs)
         P = self.P
         self.arrays = (breaks, coef_QdQ, coef, S_breaks, f_breaks, gs, gw, Kalpha)
-        shapes = ((P + 1,), (P, nb, 2 * N), (P, nb, N), (P + 1, N, N), (P + 1, N), (self.G,),
-                  (self.G,), (N, N))
-        addr = [_checked(x, shape) for x, shape in zip(self.arrays, shapes, strict=True)]
+        self.shapes = ((P + 1,), (P, nb, 2 * N), (P, nb, N), (P + 1, N, N), (P + 1, N),
+                       (self.G,), (self.G,), (N, N))
+        self._take()
+
+    def _take(self):
+        addr = [_checked(x, shape) for x, shape in zip(self.arrays, self.shapes, strict=True)]
         self.tables, self.Kalpha = tuple(addr[:7]), addr[7]
 
 
@@ -402,9 +423,11 @@ def stage_tables(hydro: HydroArrays, gamma: float, a, motion=None) -> StageTable
     return st
 
 
-class MethodArrays:
+class MethodArrays(_Addressed):
     """The addresses of a Radau IIA method's constants (radau_iia_coefficients), in the order
     radau_attempt reads them, as one array of pointers; the arrays are held here."""
+
+    _ADDRESSES = ("pointers", "address")
 
     def __init__(self, coef: dict):
         self.arrays = tuple(np.ascontiguousarray(coef[k]) for k in (
@@ -416,6 +439,9 @@ class MethodArrays:
         for x, shape in zip(self.arrays, shapes, strict=True):
             if x.shape != shape:
                 raise ValueError("Radau kernel: inconsistent method constants")
+        self._take()
+
+    def _take(self):
         self.pointers = np.array([x.ctypes.data for x in self.arrays], dtype=np.uintp)
         self.address = self.pointers.ctypes.data
 
@@ -534,59 +560,72 @@ def wagner(b, bdot, Q, dQ, v=None):
     return num, den
 
 
-class MotionArrays:
-    """An entry motion as the kernel reads it (radau_kernel.c read_motion): one array of
-    doubles, kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c, 2 pi / gamma, whether
-    the last piece goes on past its end (Pieces.extrapolate: 1 or 0), the number of pieces
-    n_p, the n_p + 1 breaks and the n_p x 4 coefficients of a prescribed speed
-    (motion.Pieces), then the N values gs P (gs the frame's acceleration at contact, with
-    which the shell is in equilibrium then: motion.BoundMotion); built from
-    ImpactSystem.compiled_inputs' motion. A prescribed speed's pieces may grow (a callable
-    sampled as far as asked, an input extended step by step) and an input's gs is known only
-    at contact: the array is made again whenever either changed."""
+class _Motion(ctypes.Structure):
+    """radau_kernel.c's Motion, field for field."""
+
+    _fields_ = [("kind", _i), ("np", _i), ("extrapolate", _i), ("mu", _d), ("G", _d),
+                ("v_c", _d), ("t_c", _d), ("c2pg", _d), ("breaks", _p), ("coef", _p),
+                ("gP", _p)]
+
+
+class MotionArrays(_Addressed):
+    """An entry motion as the kernel reads it (radau_kernel.c Motion): kind (1 free drop,
+    2 prescribed speed), the number of pieces, whether the last piece goes on past its end
+    (Pieces.extrapolate), mu, G, v_c, t_c, 2 pi / gamma, and the addresses of the breaks and
+    the n_p x 4 coefficients of a prescribed speed (motion.Pieces' own buffers, not a copy)
+    and of the N values gs P (gs the frame's acceleration at contact, with which the shell
+    is in equilibrium then: motion.BoundMotion); built from ImpactSystem.compiled_inputs'
+    motion. A prescribed speed's pieces may grow (a callable sampled as far as asked, an
+    input extended step by step) and an input's gs is known only at contact: the count and
+    the addresses are read again whenever either changed (the buffers move when they
+    double)."""
 
     KINDS = {"free": 1, "prescribed": 2}
+    _ADDRESSES = ("P_address", "_c", "_address", "_kept", "_count", "_gs")
+    _NO_PIECES = (np.zeros(1), np.zeros((0, 4)))
 
     def __init__(self, motion: dict, gamma: float):
         self.kind = motion["kind"]
         self.free = self.kind == "free"
         self.P = np.ascontiguousarray(motion["P"], dtype=float)
-        self.P_address = self.P.ctypes.data
         self.mu = float(motion.get("mu", math.inf)) if self.free else 0.0
         self.pieces = motion.get("pieces")
-        self.bound = motion["bound"]             # the BoundMotion: gs, read when packing
-        self.header = np.array([self.KINDS[self.kind], self.mu, motion.get("G", 0.0),
-                                motion.get("v_contact", 1.0), motion.get("t_contact", 0.0),
-                                2 * math.pi / gamma])
-        self._count = None
-        self._buf = np.empty(0)
-        self._pack()
+        self.bound = motion["bound"]             # the BoundMotion: gs, read when refreshed
+        self._fields = (self.KINDS[self.kind], 0, 0, self.mu, motion.get("G", 0.0),
+                        motion.get("v_contact", 1.0), motion.get("t_contact", 0.0),
+                        2 * math.pi / gamma)
+        self._take()
 
-    def _pack(self):
-        # into a buffer kept from pack to pack, doubled when too small: an input's pieces
-        # change every communication step, and a fresh array of 10 000 pieces (400 kB, a
-        # new mapping of memory each time) cost 0.49 ms where this costs 0.02 ms
-        p = self.pieces
+    def _take(self):
+        self.P_address = _addr(self.P)
+        self._c = _Motion(*self._fields)
+        self._address = _addressof(self._c)
+        self._count = self._gs = None
+        self._refresh()
+
+    def _refresh(self):
+        p, c = self.pieces, self._c
         if p is None:
-            breaks, coef, extrapolate = np.zeros(1), np.zeros((0, 4)), False
+            breaks, coef = self._NO_PIECES
         else:
-            breaks, coef, extrapolate = p.break_array, p.coef, p.extrapolate
-        self._count = None if p is None else p.version
-        self._gs = self.bound.gs
-        parts = (self.header, np.array([float(extrapolate), len(breaks) - 1]), breaks,
-                 np.ravel(coef), self.bound.gs * self.P)
-        size = sum(x.size for x in parts)
-        if size > len(self._buf):
-            self._buf = np.empty(max(size, 2 * len(self._buf)))
-        self.array = self._buf[:size]
-        np.concatenate(parts, out=self.array)
-        self._address = self.array.ctypes.data
+            breaks, coef = p.break_array, p.coef
+            c.extrapolate = int(p.extrapolate)
+            self._count = p.version
+        if self.bound.gs != self._gs:
+            self._gs = self.bound.gs
+            self._gP = self._gs * self.P
+            c.gP = _addr(self._gP)
+        # the C reads these arrays where they are: kept referenced until the next refresh
+        self._kept = (np.ascontiguousarray(breaks), np.ascontiguousarray(coef))
+        c.np = len(breaks) - 1
+        c.breaks, c.coef = _addr(self._kept[0]), _addr(self._kept[1])
 
     def address(self) -> int:
-        """The array's address, made again first if the pieces changed."""
+        """The Motion's address, its count and addresses read again first if the pieces
+        changed."""
         if (self.pieces is not None and self.pieces.version != self._count) or \
                 self.bound.gs != self._gs:
-            self._pack()
+            self._refresh()
         return self._address
 
     def grow(self, t: float) -> None:

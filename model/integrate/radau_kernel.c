@@ -64,10 +64,13 @@ int wagner(int K, int N, const double *b, const double *bdot, const double *Q,
     return 0;
 }
 
-/* The entry motion (model/dynamics/motion.py BoundMotion, ImpactSystem.compiled_inputs),
-   read from one array of doubles: kind (1 free drop, 2 prescribed speed), mu, G, v_c, t_c,
-   2 pi / gamma, the number of pieces n_p, then the n_p + 1 breaks and n_p x 4 coefficients
-   c0..c3 of the prescribed speed v(t) = c0 + c1 s + c2 s^2 + c3 s^3, s = t - t_i (Pieces).
+/* The entry motion (model/dynamics/motion.py BoundMotion, ImpactSystem.compiled_inputs), as
+   kernel.py's MotionArrays fills it (a ctypes Structure of this layout): kind (1 free drop,
+   2 prescribed speed), the number of pieces np, whether the last piece goes on past its end,
+   mu, G, v_c, t_c, 2 pi / gamma, and pointers to the np + 1 breaks and np x 4 coefficients
+   c0..c3 of the prescribed speed v(t) = c0 + c1 s + c2 s^2 + c3 s^3, s = t - t_i (the
+   buffers of motion.Pieces themselves: an input gains a piece every communication step, and
+   a copy of all of them at each would cost the run's length) and to the N values gs P.
    NULL: the constant speed of the paper, y = (b, q); otherwise y = (b, p, t). */
 typedef struct {
     int kind, np, extrapolate;
@@ -77,21 +80,6 @@ typedef struct {
 } Motion;
 
 enum { FREE_DROP = 1, PRESCRIBED = 2 };
-
-static void read_motion(const double *m, Motion *mo)
-{
-    mo->kind = (int)m[0];
-    mo->mu = m[1];
-    mo->G = m[2];
-    mo->v_c = m[3];
-    mo->t_c = m[4];
-    mo->c2pg = m[5];
-    mo->extrapolate = m[6] != 0.0;
-    mo->np = (int)m[7];
-    mo->breaks = m + 8;
-    mo->coef = m + 9 + mo->np;
-    mo->gP = m + 9 + 5 * (size_t)mo->np;
-}
 
 /* v(t) and v'(t) of a prescribed speed (Pieces.values): the piece of the last break <= t,
    clipped to the first and the last piece, found by bisection. */
@@ -117,10 +105,9 @@ static int speed_known(const Motion *mo, double t)
 }
 
 /* speed_at for the test against the Python one (Pieces.values): v, v' at K times. */
-int prescribed_speed(int K, const double *mot, const double *t, double *v, double *vd)
+int prescribed_speed(int K, const Motion *mot, const double *t, double *v, double *vd)
 {
-    Motion mo;
-    read_motion(mot, &mo);
+    Motion mo = *mot;
     if (mo.kind != PRESCRIBED || mo.np < 1) return 1;
     for (int k = 0; k < K; k++) speed_at(&mo, t[k], v + k, vd + k);
     return 0;
@@ -414,7 +401,7 @@ static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *
    their status (0, 1 a' <= 0 or not finite, -3 a prescribed speed not known at *t_need). */
 int stage_rhs_at(int s, int N, const double *Kalpha, double gamma, const double *y,
                  const double *Z, const double *Q, const double *dQ, const double *f,
-                 const double *L, const double *mot, const double *e, const double *u,
+                 const double *L, const Motion *mot, const double *e, const double *u,
                  const double *meff, double *F, double *t_need)
 {
     int n = 2 * N + (mot ? 1 : 0);
@@ -422,9 +409,8 @@ int stage_rhs_at(int s, int N, const double *Kalpha, double gamma, const double 
     if (!Y) return -2;
     int status;
     if (mot) {
-        Motion mo;
+        Motion mo = *mot;
         MotionTables mt = {e, u, meff};
-        read_motion(mot, &mo);
         status = stage_rhs_motion(s, N, &mo, &mt, L, Q, dQ, Kalpha, y, Z, F, Y, t_need);
     } else {
         status = stage_rhs(s, N, L, Q, dQ, f, Kalpha, gamma, y, Z, F, Y);
@@ -726,13 +712,12 @@ int end_point(int N, const double *L, const double *Q, const double *dQ, const d
    g = grad a' (n), the t column wt = u_e dv/dt (N) and G^-1 (N x N): M_free = M - (2 pi/
    gamma) e e^T / (mu + 4 a^3/3) for a free drop (M17c), M for a prescribed speed. The
    prescribed speed must be known at t (Pieces.ensure first); nothing else is checked. */
-int end_point_motion(int N, const double *mot, double a, const double *L, const double *Q,
+int end_point_motion(int N, const Motion *mot, double a, const double *L, const double *Q,
                      const double *dQ, const double *S, const double *e, const double *ue,
                      const double *meff, const double *Kalpha, double gamma, const double *y,
                      double *out)
 {
-    Motion mo;
-    read_motion(mot, &mo);
+    Motion mo = *mot;
     int n = 2 * N + 1;
     const double *b = y, *p = y + N;
     double t = y[2 * N];
@@ -800,7 +785,7 @@ static void block_scale(int N, int extra, const double *y0, const double *y1, do
    converged, the embedded error estimate.
 
    meth: nodes c, VI_real, V_real, VI_complex, V_complex, error weights, dense matrix.
-   With motion (mot not NULL, read_motion) y = (b, p, t) has n = 2N + 1 entries, wt is the t
+   With motion (mot not NULL) y = (b, p, t) has n = 2N + 1 entries, wt is the t
    column of the iteration matrices and e, u, meff (NULL but for a free drop) are the stage
    tables of the motion; otherwise n = 2N and these are not read.
    vec (3 x n out): the filtered error, Z^T e / h and the error scale. out (5): iterations,
@@ -815,13 +800,13 @@ int radau_attempt(int s, int N, int m, double h, double h_prev, const void *cons
                   const double *g, const cplx *LU, const int *piv, const cplx *w,
                   const cplx *den, const double *wt, double rtol, double atol_b,
                   double atol_q, double atol_t, double tol, int maxiter, const double *Q,
-                  const double *dQ, const double *f, const double *L, const double *mot,
+                  const double *dQ, const double *f, const double *L, const Motion *mot,
                   const double *e, const double *u, const double *meff, double *Z,
                   double *vec, double *out)
 {
-    Motion mo;
+    Motion mo = {0};
     MotionTables mt = {e, u, meff};
-    if (mot) read_motion(mot, &mo);
+    if (mot) mo = *mot;
     int extra = mot ? 1 : 0, n = 2 * N + extra;
     const double *c = meth[0], *ew = meth[5], *D = meth[6];
     /* starting guess */
@@ -902,7 +887,7 @@ static void dense_at(int n, int m, const double *coef, const double *y0, const d
    iterates while it stays inside the bracket, false position on the bracket otherwise,
    bisection if that falls outside too; it stops on its residual, step or bracket, as
    _wetted_radius does, operation for operation. t(a) = pi a / 4 + b.Q(a) + t0 at constant
-   speed (mot NULL), the time unknown y[2N] with motion (mot as read_motion reads it; a
+   speed (mot NULL), the time unknown y[2N] with motion (mot as MotionArrays fills it; a
    prescribed speed must be known at every tau: Pieces.ensure first). Pm = int psi r dr.
 
    out (K x (8 + n + 4N)), per time: a, a', num = v - Q.b', z (3.20), (M8), v, v', B (3.40),
@@ -915,11 +900,11 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
                   const double *breaks, const double *coef_QdQ, const double *coef_Q,
                   const double *S_breaks, const double *f_breaks, const double *gs,
                   const double *gw, const double *Kalpha, double gamma, double t0,
-                  const double *mot, const double *Pm, double *out)
+                  const Motion *mot, const double *Pm, double *out)
 {
     Hydro hy = {N, P, order, G, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs, gw};
-    Motion mo;
-    if (mot) read_motion(mot, &mo);
+    Motion mo = {0};
+    if (mot) mo = *mot;
     int n = 2 * N + (mot ? 1 : 0), width = 8 + n + 4 * N;
     size_t nT = (size_t)order + 1 + (size_t)G * N + (size_t)G;
     double *buf = malloc(sizeof(double) * (nT + 2 * (size_t)N * N + 6 * (size_t)N));
