@@ -582,7 +582,8 @@ class MotionArrays(_Addressed):
 
     KINDS = {"free": 1, "prescribed": 2}
     _ADDRESSES = ("P_address", "_c", "_address", "_kept", "_count", "_gs")
-    _NO_PIECES = (np.zeros(1), np.zeros((0, 4)))
+    # no pieces (a free drop): a break and a row of zeros, so that no read is out of bounds
+    _NO_PIECES = (np.zeros(1), np.zeros((1, 4)))
 
     def __init__(self, motion: dict, gamma: float):
         self.kind = motion["kind"]
