@@ -339,6 +339,28 @@ def test_reader_builds_plain_data_only():
         fmi_state.dumps({}, {"f": Evil("/nonexistent")})        # objects are not saved
 
 
+def test_array_tables_numpy_cannot_make_are_refused():
+    """Found probing loads by hand (2026-12-22): an empty array whose other sizes
+    are too large for numpy ((0, 2**62): "array is too big") escaped as numpy's ValueError
+    rather than StateError; every shape must fit the payload's limit, a zero counted as one.
+    The limit itself is still accepted."""
+    import hashlib
+    import struct
+
+    def state_with(arrays, payload=b""):
+        header = json.dumps({"format": 2, "meta": {}, "tree": {"$a": 0},
+                             "arrays": arrays}).encode()
+        return struct.pack("<16sQQ32s", fmi_state.MAGIC, len(header), len(payload),
+                           hashlib.sha256(header + payload).digest()) + header + payload
+
+    limit = fmi_state.MAX_PAYLOAD // 8
+    for shape in ([0, 2**62], [0, 2**30, 2**30], [0] + [2**30] * 7, [0, limit + 1]):
+        with pytest.raises(fmi_state.StateError, match="beyond the format's limit"):
+            fmi_state.loads(state_with([["<f8", shape, "C"]]))
+    assert fmi_state.loads(state_with([["<f8", [0, limit], "F"]]))[1].shape == (0, limit)
+    assert fmi_state.loads(state_with([["|u1", [3, 0, 5], "C"]]))[1].shape == (3, 0, 5)
+
+
 def _typed(x):
     """x with the type of every node, arrays with dtype, shape, layout and bytes: equal
     only for data equal to the last bit, of the same types, NaN included."""

@@ -37,7 +37,8 @@ state itself, node by node:
     {"$s": i}                                ->  numpy scalar: 0-d array number i, as arr[()]
 
 Arrays: dtype one of ARRAY_DTYPES ("<f8", "<c16", "<i4", "<i8", "|u1", "|b1"), shape a
-list of at most 8 sizes, order "C" or "F" (Fortran order is kept for LAPACK's factors, as
+list of at most 8 sizes (whose product, a zero counted as one, times the item size is at most
+MAX_PAYLOAD), order "C" or "F" (Fortran order is kept for LAPACK's factors, as
 pickle keeps it). Each array is copied out of the payload (the result owns its memory).
 
 Anything else -- an unknown magic, another format number, a wrong length, a checksum that
@@ -296,6 +297,11 @@ def _read_arrays(table, payload: memoryview) -> list:
             raise StateError(f"array {i}: shape {shape!r} is not a list of sizes")
         if order not in ("C", "F"):
             raise StateError(f"array {i}: order {order!r} is not C or F")
+        # numpy sizes an array by its nonzero sizes: (0, 2**62) is empty, yet not an array
+        # numpy can make ("array is too big"), so every shape must fit the payload's limit
+        if math.prod(max(n, 1) for n in shape) * dtype.itemsize > MAX_PAYLOAD:
+            raise StateError(f"array {i}: shape {shape!r} beyond the format's limit of "
+                             f"{MAX_PAYLOAD} bytes")
         count = math.prod(shape)
         nbytes = count * dtype.itemsize
         if offset + nbytes > len(payload):
