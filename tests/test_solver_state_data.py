@@ -196,6 +196,11 @@ BAD = {
     "t_step_end before its start": (_set(["t_step_end"], -1.0), "t_step_end"),
     "motion data for a constant speed": (_set(["motion"], {"breaks": [0.0]}), "motion"),
     "a penetration without t*": (_set(["penetration"], {"t_star": 1.0}), "penetration"),
+    # found by a structure-aware fuzz of set_state_data (2026-12-22): accepted, then a
+    # TypeError or the kernel's shape error at the next step
+    "Z_prev of fewer stages": (lambda d: d["stepper"].__setitem__(
+        "Z_prev", d["stepper"]["Z_prev"][:3].copy()), "Z_prev: shape"),
+    "Z_prev without h_prev": (_set(["stepper", "h_prev"], None), "h_prev"),
 }
 
 

@@ -213,11 +213,11 @@ def stepper_from_data(stepper, data) -> dict:
     missing = sorted(k for k in fresh if k not in stepper._not_state and k not in out)
     if missing:
         raise ValueError(f"stepper: fields missing: {missing}")
-    _check_fields(out, n, cls.__name__)
+    _check_fields(out, n, cls.__name__, getattr(stepper, "stages", None))
     return out
 
 
-def _check_fields(d: dict, n: int, name: str) -> None:
+def _check_fields(d: dict, n: int, name: str, stages=None) -> None:
     """The fields every stepper of the Stepper contract has, and Radau IIA's."""
     statedata.real("stepper a", d["a"], 0.0, 1.0)
     statedata.shaped("stepper y", d["y"], (n,))
@@ -232,7 +232,10 @@ def _check_fields(d: dict, n: int, name: str) -> None:
         if d.get(key) is not None and not statedata.real(f"stepper {key}", d[key]) > 0:
             raise ValueError(f"stepper {key} = {d[key]!r} is not a step size > 0")
     if d.get("Z_prev") is not None:
-        statedata.shaped("stepper Z_prev", d["Z_prev"], (None, n))
+        # the previous step's stages, extrapolated from its length h_prev
+        statedata.shaped("stepper Z_prev", d["Z_prev"], (stages, n))
+        if d.get("h_prev") is None:
+            raise ValueError("stepper h_prev: None, but Z_prev holds a previous step")
     if "end" in d and not isinstance(d["end"], Point):
         raise TypeError("stepper end: not a Point")
     if isinstance(d.get("end"), Point) and len(d["end"].y) != n:
