@@ -220,3 +220,32 @@ def test_loose_rtol_runs_at_max_rtol():
     assert loose.nsteps == tight.nsteps < 100
     np.testing.assert_array_equal(loose.stepper.y, tight.stepper.y)
     assert model.Solver(cone, 20, method="radau9", rtol=1e-3).stepper.rtol == 1e-3
+
+
+def test_a_step_that_is_never_accepted_is_an_error_not_a_hang(monkeypatch):
+    """A step control that grows h at every rejection (a fuzzed state with the exponent of
+    the other sign did, with an input speed: the FMU's doStep never returned) ends in an
+    ArithmeticError after radau.MAX_REJECTIONS rejections. The stand-in attempt converges
+    with an error norm of 20 always (h x 1.06 per rejection), and stops the test itself if
+    the stepper never does."""
+    from model.integrate import radau
+    solver = model.Solver(Cone.case1(), 6)
+    solver.advance_to(0.3 * Cone.case1().T_sc)
+    stepper = solver.stepper
+    stepper.exponent = -stepper.exponent
+    calls = []
+
+    def attempt(h, extrapolate):
+        calls.append(h)
+        if len(calls) > 20 * radau.MAX_REJECTIONS:
+            raise RuntimeError("the stepper looped on")
+        n = len(stepper.y)
+        Z = np.zeros((stepper.stages, n))
+        err = np.full(n, 1e-3)
+        return True, Z, 0.1, err, 20.0, np.zeros(n), np.ones(n), 1, 1
+
+    monkeypatch.setattr(stepper, "_attempt", attempt)
+    monkeypatch.setattr(stepper.sys, "rhs", lambda a, y: np.full_like(y, np.nan))
+    with pytest.raises(ArithmeticError, match="no step accepted after 1000 rejections"):
+        stepper.step()
+    assert calls[-1] > calls[0]                   # h did grow: the guard, not the underflow

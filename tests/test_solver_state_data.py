@@ -201,6 +201,14 @@ BAD = {
     "Z_prev of fewer stages": (lambda d: d["stepper"].__setitem__(
         "Z_prev", d["stepper"]["Z_prev"][:3].copy()), "Z_prev: shape"),
     "Z_prev without h_prev": (_set(["stepper", "h_prev"], None), "h_prev"),
+    # (bench/fuzz_state_data.py, seed 4: an IndexError in the kernel's wrapper)
+    "blocks of another system": (lambda d: (d["stepper"]["blocks"].pop(),
+                                            d["stepper"].__setitem__(
+                                                "atol_blocks", d["stepper"]["atol_blocks"][:1])),
+                                 "blocks"),
+    # (bench/fuzz_state_data.py --fmu, seed 20261222: the run never ended)
+    "step-control exponent of the other sign": (
+        lambda d: d["stepper"].__setitem__("exponent", -d["stepper"]["exponent"]), "exponent"),
 }
 
 

@@ -75,6 +75,9 @@ class Stepper:
     """What every integrator shares: the system, the counters and the saved state."""
 
     _not_state = ("sys",)          # attributes that are not part of the saved state
+    # saved, but fixed by the method and the system: a restored state must hold the values
+    # of a fresh stepper of the same solver (state_data.stepper_from_data)
+    _fixed = ("n",)
     can_restart = False            # restart() goes on from a new (a, y) in the middle of a run
 
     def __init__(self, system, y0):

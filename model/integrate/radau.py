@@ -33,6 +33,7 @@ __all__ = ["RadauIIA", "radau_iia_coefficients", "NumpyBackend", "CompiledBacken
            "backend_for", "NEWTON_MAXITER"]
 
 NEWTON_MAXITER = 6
+MAX_REJECTIONS = 1000           # in one step; halving from h = 1 reaches 1e-14 in 47
 
 
 @functools.lru_cache(maxsize=None)
@@ -295,6 +296,9 @@ class RadauIIA(Stepper):
     the 3-stage method runs in numpy (backend "numpy"), where its cost was calibrated."""
 
     _not_state = ("sys", "backend", "k")
+    # the error norm's blocks (b, q or p, t) and the step control's exponent -1/(stages + 1):
+    # a state with another sign of the exponent grew the step at every rejection, for ever
+    _fixed = ("n", "blocks", "exponent")
     can_restart = True
 
     def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,
@@ -384,6 +388,11 @@ class RadauIIA(Stepper):
         while True:
             if h < 1e-14:
                 raise last_error or ArithmeticError(f"Radau step size underflow at a = {a:.6g}")
+            if self.nrejected - rejected_before > MAX_REJECTIONS:
+                # each rejection shrinks h, so this is a step control gone wrong (a state
+                # fuzzed into one grew h at every rejection): an error, not a host that hangs
+                raise ArithmeticError(f"Radau: no step accepted after {MAX_REJECTIONS} "
+                                      f"rejections at a = {a:.6g} (h = {h:.3g})")
             if self.LU is None or self.h_lu != h:
                 self._factor(h)
             extrapolate = self.Z_prev is not None and not cold_start

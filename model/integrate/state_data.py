@@ -214,6 +214,10 @@ def stepper_from_data(stepper, data) -> dict:
     if missing:
         raise ValueError(f"stepper: fields missing: {missing}")
     _check_fields(out, n, cls.__name__, getattr(stepper, "stages", None))
+    for key in stepper._fixed:
+        if key in fresh and out.get(key) != fresh[key]:
+            raise ValueError(f"stepper {key}: {str(out.get(key))[:60]} is not this solver's "
+                             f"{str(fresh[key])[:60]} (fixed by its method and system)")
     return out
 
 

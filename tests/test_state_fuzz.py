@@ -1,0 +1,75 @@
+"""Fuzzing restored solver states, the quick CI subset of bench/fuzz_state_data.py.
+
+1 000 mutations of real states (fixed seed; one to three nodes changed: numbers to NaN,
+inf, 0, huge, another type; arrays cut, grown, transposed, retyped, emptied; keys dropped
+or added), each restored into a fresh solver and run for 5 steps in a child process: every
+outcome is a refusal by the state's checks, a run, or the model's own error; no other
+exception, no NaN or inf output, no child that dies or hangs. Then 500 mutations of
+ConeFMU states through fmpy (the FMU's own state format decoded, mutated, encoded again,
+fmi2DeSerializeFMUstate + fmi2SetFMUstate into a new instance, 5 doSteps): every refusal and
+every failed step logs its reason, no exception of another kind, no NaN output under an OK
+status, no host crash. A last test injects a crash and a hang into the harness's children to
+show that it counts them.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conefmu.build import build
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "bench" / "fuzz_state_data.py"
+
+
+def run_fuzz(tmp_path, *args, env=None):
+    out = tmp_path / "summary.json"
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--json", str(out), *map(str, args)],
+                          capture_output=True, text=True, timeout=900, env=env, cwd=ROOT)
+    return proc, json.loads(out.read_text()) if out.exists() else None
+
+
+def test_fuzz_1000_restored_states(tmp_path):
+    proc, s = run_fuzz(tmp_path, "--mutations", 1000, "--batch", 500, "--seed", 20261222)
+    assert s is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert s["failures"] == [], s["failures"][:5]
+    assert proc.returncode == 0 and s["recorded"] == 1000
+    counts = s["counts"]
+    assert set(counts) <= {"refused", "ran", "run_error"}
+    # the mutations reach past the checks: some states run, some fail in the model
+    assert counts["refused"] > 500 and counts["ran"] > 50 and counts["run_error"] > 50
+
+
+@pytest.fixture(scope="module")
+def fmu(tmp_path_factory):
+    return build(tmp_path_factory.mktemp("state_fuzz_fmu"), n_max=20)
+
+
+def test_fuzz_500_fmu_states(fmu, tmp_path):
+    proc, s = run_fuzz(tmp_path, "--fmu", fmu, "--mutations", 500, "--batch", 250, "--seed",
+                       20261222)
+    assert s is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert s["failures"] == [], s["failures"][:5]
+    assert proc.returncode == 0 and s["recorded"] == 500
+    counts = s["counts"]
+    assert set(counts) <= {"refused", "ran", "run_error", "unencodable"}
+    assert counts["refused"] > 250 and counts["ran"] > 50
+    # the refusals name what is wrong: a parameter, a variable, a part of the solver
+    said = " ".join(s["messages"])
+    for words in ("parameter '", "FMU state refused: stepper", "FMU state: Real variable"):
+        assert words in said
+
+
+def test_harness_counts_crashes_and_hangs(tmp_path):
+    env = dict(os.environ, FUZZ_STATE_INJECT="crash:2,hang:5")
+    proc, s = run_fuzz(tmp_path, "--mutations", 8, "--batch", 8, "--timeout", 10, env=env)
+    assert proc.returncode == 1
+    failed = {r["i"]: r["outcome"] for r in s["failures"]}
+    assert failed == {2: "child_died", 5: "hang"}
+    assert s["recorded"] == 8                  # the batch went on after each
