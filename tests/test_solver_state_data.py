@@ -206,6 +206,8 @@ BAD = {
                                             d["stepper"].__setitem__(
                                                 "atol_blocks", d["stepper"]["atol_blocks"][:1])),
                                  "blocks"),
+    # (bench/fuzz_state_data.py --fmu, seed 4: an AttributeError at a rejected step)
+    "J without jac_fresh": (lambda d: d["stepper"].pop("jac_fresh"), "jac_fresh"),
     # (bench/fuzz_state_data.py --fmu, seed 20261222: the run never ended)
     "step-control exponent of the other sign": (
         lambda d: d["stepper"].__setitem__("exponent", -d["stepper"]["exponent"]), "exponent"),
