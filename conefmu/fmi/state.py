@@ -297,12 +297,13 @@ def _read_arrays(table, payload: memoryview) -> list:
             raise StateError(f"array {i}: shape {shape!r} is not a list of sizes")
         if order not in ("C", "F"):
             raise StateError(f"array {i}: order {order!r} is not C or F")
+        count = math.prod(shape)
         # numpy sizes an array by its nonzero sizes: (0, 2**62) is empty, yet not an array
         # numpy can make ("array is too big"), so every shape must fit the payload's limit
-        if math.prod(max(n, 1) for n in shape) * dtype.itemsize > MAX_PAYLOAD:
+        # (a shape without a zero does: its bytes must lie in the payload)
+        if count == 0 and math.prod(max(n, 1) for n in shape) * dtype.itemsize > MAX_PAYLOAD:
             raise StateError(f"array {i}: shape {shape!r} beyond the format's limit of "
                              f"{MAX_PAYLOAD} bytes")
-        count = math.prod(shape)
         nbytes = count * dtype.itemsize
         if offset + nbytes > len(payload):
             raise StateError(f"array {i}: {nbytes} bytes past the end of the payload")
