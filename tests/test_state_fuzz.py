@@ -8,8 +8,9 @@ exception, no NaN or inf output, no child that dies or hangs. Then 500 mutations
 ConeFMU states through fmpy (the FMU's own state format decoded, mutated, encoded again,
 fmi2DeSerializeFMUstate + fmi2SetFMUstate into a new instance, 5 doSteps): every refusal and
 every failed step logs its reason, no exception of another kind, no NaN output under an OK
-status, no host crash. A last test injects a crash and a hang into the harness's children to
-show that it counts them.
+status, no host crash. A test injects a crash and a hang into the harness's children to
+show that it counts them, and one checks that bench/fuzz_state_bytes.py (the byte format's
+coverage-guided fuzzer, run by hand with atheris) frames its inputs as states `loads` reads.
 """
 
 from __future__ import annotations
@@ -73,3 +74,31 @@ def test_harness_counts_crashes_and_hangs(tmp_path):
     failed = {r["i"]: r["outcome"] for r in s["failures"]}
     assert failed == {2: "child_died", 5: "hang"}
     assert s["recorded"] == 8                  # the batch went on after each
+
+
+def test_the_byte_fuzzers_inputs_frame_valid_states(tmp_path):
+    """bench/fuzz_state_bytes.py (run by hand, with atheris): its seeds, framed as the fuzzer
+    frames every input (lengths and SHA-256 around header | payload), are states `loads`
+    reads, so the fuzzer starts inside the format rather than at its checksum; and one byte
+    changed in the header still frames a checksum-valid input (refused, if at all, by what
+    the header says)."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("fuzz_state_bytes",
+                                                  ROOT / "bench" / "fuzz_state_bytes.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    fmt = bench._format()
+    bench._seeds(fmt, tmp_path)
+    seeds = sorted(tmp_path.iterdir())
+    assert len(seeds) == 3
+    for seed in seeds:
+        data = seed.read_bytes()
+        k = int.from_bytes(data[:2], "little") % (len(data) - 1)
+        meta, tree = fmt.loads(bench._frame(fmt, data[2:], k))
+        assert meta == {"fmu": "ConeFMU"} and tree
+        changed = bytearray(data)
+        changed[10] ^= 0x01
+        try:
+            fmt.loads(bench._frame(fmt, bytes(changed[2:]), k))
+        except fmt.StateError as exc:
+            assert "checksum" not in str(exc)
