@@ -2,6 +2,7 @@
 coupled co-simulation), along a long run: it must not grow with the number of steps taken.
 
     python bench/bench_input_steps.py [--steps 6000] [--block 1000] [--N 12] [--repeats 20]
+                                      [--long-impact]
 
 Case 1 (model.Cone.case1, 8.28 m/s held), the vertex 1 mm above the water, steps of 10 us
 (T_sc / 162): model.Solver with model.dynamics.motion.InputSpeed stepped as ConeFMU's doStep
@@ -19,6 +20,13 @@ save and of a restore, and the SUMMARY's restore_last_over_first, the growth of 
 along the run, and restore_over_step, a restore against a step of the same block.
 (Before 2026-12-22 09:00 a restore built all the input's pieces again and checked each break
 in Python: 0.9 ms after 100 steps, 7.8 ms after 20 000, at case 1, N = 12, T_sc / 100.)
+
+--long-impact: `model.Cone()` (R = 1 m, 10 deg, 12 m/s, T_sc = 14.5 ms) from contact in
+steps of 1 us, so that 10 000 steps (--steps 10000 --block 2000) stay in the impact stage,
+where the compiled kernel reads the input's pieces at every step: the growth of a step with
+the number of pieces (before f851849 the kernel packed all of them into one array at every
+change: 607 618 626 637 662 us per step per block, then 566 567 575 574 593; interleaved
+runs, 2026-12-22). Its SUMMARY ratio is then over all blocks (every block is wetted).
 """
 
 from __future__ import annotations
@@ -41,10 +49,14 @@ def main(argv=None) -> int:
     ap.add_argument("--block", type=int, default=1000)
     ap.add_argument("--N", type=int, default=12)
     ap.add_argument("--repeats", type=int, default=20, help="save/restore pairs per block")
+    ap.add_argument("--long-impact", action="store_true",
+                    help="model.Cone() from contact at 1 us steps (see above)")
     args = ap.parse_args(argv)
-    cone = model.Cone.case1()
-    solver = model.Solver(cone, args.N, motion=InputSpeed(), z0=1e-3)
-    h = 1e-5
+    if args.long_impact:
+        cone, z0, h = model.Cone(), 0.0, 1e-6
+    else:
+        cone, z0, h = model.Cone.case1(), 1e-3, 1e-5
+    solver = model.Solver(cone, args.N, motion=InputSpeed(), z0=z0)
 
     def step(k):
         solver.motion.extend(k * h, (k + 1) * h, cone.V)
@@ -72,7 +84,8 @@ def main(argv=None) -> int:
                   f"(CPU), state saved in {saves[-1]:6.1f} us, restored in {restores[-1]:6.1f} "
                   "us", flush=True)
             t0 = time.process_time()
-    wet = [b for i, b in enumerate(blocks) if i * args.block * h > solver.t_star * cone.T_sc]
+    t_star = None if solver.t_star is None else solver.t_star * cone.T_sc   # None: impact
+    wet = [b for i, b in enumerate(blocks) if t_star is None or i * args.block * h > t_star]
     ratio = wet[-1] / wet[0] if len(wet) >= 2 else None
     print("SUMMARY " + json.dumps({"us_per_step_blocks": [round(b, 1) for b in blocks],
                                    "last_over_first_wetted_block": ratio,
@@ -82,7 +95,7 @@ def main(argv=None) -> int:
                                    "restore_over_step": [
                                        round(r / b, 2)
                                        for r, b in zip(restores, blocks, strict=True)],
-                                   "t_star_s": solver.t_star * cone.T_sc, "N": args.N,
+                                   "t_star_s": t_star, "N": args.N,
                                    "steps": args.steps}))
     return 0
 
