@@ -40,8 +40,10 @@ Found (2026-12-22), each refused at the restore since: a Z_prev of fewer stages 
 Z_prev without h_prev (a first campaign of 3 600), error-norm blocks of another system
 (seed 4 of 20 000), and through the FMU a step-control exponent of the other sign (seed
 20261222, mutation 105, with an input speed): the step grew at every rejection and doStep
-never returned (RadauIIA now also stops after radau.MAX_REJECTIONS rejections of a step).
-No crash, no NaN.
+never returned (RadauIIA now also stops after radau.MAX_REJECTIONS rejections of a step),
+and a stepper with a Jacobian but no jac_fresh flag (--fmu, seed 4, mutation 5568: an
+AttributeError at the first rejected step). No crash, no NaN. Since: 20 000 mutations a
+seed, library seeds 2-6 and FMU seeds 2-8 and 20261222, no failure.
 """
 
 from __future__ import annotations

@@ -76,8 +76,9 @@ class Stepper:
 
     _not_state = ("sys",)          # attributes that are not part of the saved state
     # saved, but fixed by the method and the system: a restored state must hold the values
-    # of a fresh stepper of the same solver (state_data.stepper_from_data)
-    _fixed = ("n",)
+    # of a fresh stepper of the same solver (state_data.stepper_from_data; the length n is
+    # checked against y there for every stepper)
+    _fixed: tuple = ()
     can_restart = False            # restart() goes on from a new (a, y) in the middle of a run
 
     def __init__(self, system, y0):

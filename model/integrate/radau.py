@@ -298,7 +298,7 @@ class RadauIIA(Stepper):
     _not_state = ("sys", "backend", "k")
     # the error norm's blocks (b, q or p, t) and the step control's exponent -1/(stages + 1):
     # a state with another sign of the exponent grew the step at every rejection, for ever
-    _fixed = ("n", "blocks", "exponent")
+    _fixed = ("blocks", "exponent")
     can_restart = True
 
     def __init__(self, system, y0, rtol: float = DEFAULT_RTOL, atol: float | None = None,

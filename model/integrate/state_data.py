@@ -257,11 +257,12 @@ def _check_fields(d: dict, n: int, name: str, stages=None) -> None:
         return
     backend = statedata.text("stepper backend_name", d["backend_name"], _BACKENDS)
     J, LU = d.get("J"), d.get("LU")
-    if J is not None and not isinstance(d.get("jac_fresh"), (bool, np.bool_)):
-        # a step that keeps J reads whether it is fresh (a fuzzed state without it: an
-        # AttributeError at the first rejected step)
-        raise ValueError("stepper jac_fresh: missing or not a bool, though J holds a Jacobian")
     if J is not None:
+        if not isinstance(d.get("jac_fresh"), (bool, np.bool_)):
+            # a step that keeps J reads whether it is fresh (a fuzzed state without it: an
+            # AttributeError at the first rejected step)
+            raise ValueError("stepper jac_fresh: missing or not a bool, though J holds a "
+                             "Jacobian")
         if backend == "compiled":
             _parts("stepper J", J, n)
         else:
