@@ -86,8 +86,11 @@ def test_the_newton_iteration_matches_the_numpy_code_on_one_step():
     assert abs(norm_c - norm_n) <= 1e-6 * norm_n
 
 
-def test_stage_tables_equal_the_hydrodynamic_tables():
-    tables = model.get_tables(20, 0.3)
+@pytest.mark.parametrize("N", [20, 7, 1])
+def test_stage_tables_equal_the_hydrodynamic_tables(N):
+    """N = 7 and 1 (not multiples of 4) run the kernel's edge tiles and the stages left over
+    by its four-at-a-time Cholesky factorisations and solves."""
+    tables = model.get_tables(N, 0.3)
     hydro, K_alpha = tables.hydro, np.ascontiguousarray(tables.K(0.05) / 0.02)
     a = np.array([0.0, 1e-9, 0.003, 0.2, 0.5, 0.77, 1.0])
     st = kernel.stage_tables(kernel.HydroArrays(hydro, K_alpha), 0.7, a)
@@ -96,7 +99,7 @@ def test_stage_tables_equal_the_hydrodynamic_tables():
         assert np.abs(st.view(name) - ref).max() <= 1e-14 * np.abs(ref).max(), name
     L = st.view("L")
     assert np.all(np.triu(L, 1) == 0)
-    M = np.eye(20) + 0.7 * S
+    M = np.eye(N) + 0.7 * S
     assert np.abs(L @ L.transpose(0, 2, 1) - M).max() <= 1e-14 * np.abs(M).max()
 
 
@@ -127,6 +130,28 @@ def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
         if mode == "numpy":
             monkeypatch.setattr(kernel, "available", lambda: False)
         solver = model.Solver(cone, 20, method="radau13", rtol=rtol)
+        assert solver.stepper.backend.name == mode
+        snaps = solver.sample(t)
+        runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),
+                      np.array([s.b for s in snaps]))
+    (n_c, f_c, F_c, b_c), (n_n, f_n, F_n, b_n) = runs["compiled"], runs["numpy"]
+    assert (n_c, f_c) == (n_n, f_n)
+    assert np.abs(F_c - F_n).max() <= 1e-9 * np.abs(F_n).max()
+    assert np.abs(b_c - b_n).max() <= 1e-9 * np.abs(b_n).max()
+
+
+@pytest.mark.parametrize("N, method", [(7, "radau13"), (13, "radau9"), (3, "radau13")])
+def test_compiled_and_numpy_runs_take_the_same_steps_at_other_sizes(monkeypatch, N, method):
+    """Sizes that are not multiples of the kernel's four-wide blocks (edge tiles of S, the
+    Cholesky columns and the matrix-vector products left over) and radau9's three systems
+    (its LU solves one by one, radau13's four side by side)."""
+    cone = model.Cone.case2(12.0)
+    t = np.linspace(0.0, 2.5 * cone.T_sc, 60)
+    runs = {}
+    for mode in ("compiled", "numpy"):
+        if mode == "numpy":
+            monkeypatch.setattr(kernel, "available", lambda: False)
+        solver = model.Solver(cone, N, method=method, rtol=1e-9)
         assert solver.stepper.backend.name == mode
         snaps = solver.sample(t)
         runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),

@@ -164,6 +164,41 @@ static void lu_solve(int n, const cplx *LU, const int *piv, cplx *x)
     }
 }
 
+/* lu_solve for four systems (LU_k = LU + k ldu, piv_k = piv + k ldp, x_k = x + k ldx), the
+   substitutions side by side so that their sums overlap; each the same operations in the
+   same order as lu_solve's. */
+static void lu_solve4(int n, const cplx *LU, const int *piv, cplx *x, size_t ldu, size_t ldp,
+                      size_t ldx)
+{
+    const cplx *U0 = LU, *U1 = U0 + ldu, *U2 = U1 + ldu, *U3 = U2 + ldu;
+    cplx *x0 = x, *x1 = x0 + ldx, *x2 = x1 + ldx, *x3 = x2 + ldx;
+    for (int q = 0; q < 4; q++) {
+        const int *pv = piv + q * ldp;
+        cplx *xq = x + q * ldx;
+        for (int k = 0; k < n; k++)
+            if (pv[k] != k) { cplx t = xq[k]; xq[k] = xq[pv[k]]; xq[pv[k]] = t; }
+    }
+    for (int i = 1; i < n; i++) {
+        size_t o = (size_t)i * n;
+        cplx a0 = x0[i], a1 = x1[i], a2 = x2[i], a3 = x3[i];
+        for (int j = 0; j < i; j++) {
+            a0 -= U0[o + j] * x0[j]; a1 -= U1[o + j] * x1[j];
+            a2 -= U2[o + j] * x2[j]; a3 -= U3[o + j] * x3[j];
+        }
+        x0[i] = a0; x1[i] = a1; x2[i] = a2; x3[i] = a3;
+    }
+    for (int i = n - 1; i >= 0; i--) {
+        size_t o = (size_t)i * n;
+        cplx a0 = x0[i], a1 = x1[i], a2 = x2[i], a3 = x3[i];
+        for (int j = i + 1; j < n; j++) {
+            a0 -= U0[o + j] * x0[j]; a1 -= U1[o + j] * x1[j];
+            a2 -= U2[o + j] * x2[j]; a3 -= U3[o + j] * x3[j];
+        }
+        x0[i] = a0 / U0[o + i]; x1[i] = a1 / U1[o + i];
+        x2[i] = a2 / U2[o + i]; x3[i] = a3 / U3[o + i];
+    }
+}
+
 /* The iteration matrices of one factorisation: K systems s_k I - J, k = 0 the real one.
    With motion (wt not NULL) y = (b, p, t) has n = 2N + 1 entries and the linear part
    L = [[0, G, wt], [-K/alpha, 0, 0], [0, 0, 0]] its t column wt (ImpactSystem
@@ -181,49 +216,127 @@ typedef struct {
     const double *wt;    /* N: the t column of L (db'/dt), NULL at constant speed */
 } Iter;
 
-/* x = (s I - L/a')^-1 r, without the rank-one term; tmp has 2N entries. With the t column
-   (docs/physics.md, end of M.7): the t row of L is zero, so x_t = r_t / s, and the b, p rows
-   are the constant-speed elimination with r_b replaced by r_b + wt x_t / a'. */
-static void solve_linear(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
+/* y = A x, A and x real (y may not alias x): as matvec below. */
+static void matvec_real(int N, const double *A, const double *x, double *y)
+{
+    int i = 0;
+    for (; i + 4 <= N; i += 4) {
+        const double *a0 = A + (size_t)i * N, *a1 = a0 + N, *a2 = a1 + N, *a3 = a2 + N;
+        double c0 = 0.0, c1 = 0.0, c2 = 0.0, c3 = 0.0;
+        for (int j = 0; j < N; j++) {
+            c0 += a0[j] * x[j]; c1 += a1[j] * x[j]; c2 += a2[j] * x[j]; c3 += a3[j] * x[j];
+        }
+        y[i] = c0; y[i + 1] = c1; y[i + 2] = c2; y[i + 3] = c3;
+    }
+    for (; i < N; i++) {
+        double c = 0.0;
+        for (int j = 0; j < N; j++) c += A[(size_t)i * N + j] * x[j];
+        y[i] = c;
+    }
+}
+
+/* y = A x, A real N x N (row-major), x complex (y may not alias x): four rows at a time so
+   that their sums overlap, each summed over j in order from 0 as a plain loop does. */
+static void matvec(int N, const double *A, const cplx *x, cplx *y)
+{
+    int i = 0;
+    for (; i + 4 <= N; i += 4) {
+        const double *a0 = A + (size_t)i * N, *a1 = a0 + N, *a2 = a1 + N, *a3 = a2 + N;
+        cplx c0 = 0.0, c1 = 0.0, c2 = 0.0, c3 = 0.0;
+        for (int j = 0; j < N; j++) {
+            c0 += a0[j] * x[j]; c1 += a1[j] * x[j]; c2 += a2[j] * x[j]; c3 += a3[j] * x[j];
+        }
+        y[i] = c0; y[i + 1] = c1; y[i + 2] = c2; y[i + 3] = c3;
+    }
+    for (; i < N; i++) {
+        cplx c = 0.0;
+        for (int j = 0; j < N; j++) c += A[(size_t)i * N + j] * x[j];
+        y[i] = c;
+    }
+}
+
+/* x = (s I - L/a')^-1 r, without the rank-one term, is linear_rhs, the LU solve of x_b and
+   linear_rest; tmp has 2N entries. With the t column (docs/physics.md, end of M.7): the t
+   row of L is zero, so x_t = r_t / s, and the b, p rows are the constant-speed elimination
+   with r_b replaced by r_b + wt x_t / a'. linear_rhs returns r_b so replaced (or r). */
+static const cplx *linear_rhs(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp,
+                              cplx *xt)
 {
     int N = it->N;
     cplx s = it->sv[k];
     double ad = it->adot;
-    const double *M0 = it->M0;
     const cplx *rb = r;
-    cplx xt = 0.0;
+    *xt = 0.0;
     if (it->wt) {
         cplx *rt = tmp + N;
-        xt = r[2 * N] / s;
-        cplx c = xt / ad;
+        *xt = r[2 * N] / s;
+        cplx c = *xt / ad;
         for (int j = 0; j < N; j++) rt[j] = r[j] + c * it->wt[j];
         rb = rt;
     }
-    for (int i = 0; i < N; i++) {
-        cplx acc = 0.0;
-        for (int j = 0; j < N; j++) acc += M0[i * N + j] * rb[j];
-        x[i] = ad * r[N + i] + s * ad * ad * acc;
-    }
-    lu_solve(N, it->LU + (size_t)k * N * N, it->piv + (size_t)k * N, x);
+    matvec(N, it->M0, rb, x);
+    for (int i = 0; i < N; i++) x[i] = ad * r[N + i] + s * ad * ad * x[i];
+    return rb;
+}
+
+static void linear_rest(const Iter *it, int k, const cplx *rb, cplx *x, cplx *tmp, cplx xt)
+{
+    int N = it->N;
+    cplx s = it->sv[k];
     for (int j = 0; j < N; j++) tmp[j] = s * x[j] - rb[j];
-    for (int i = 0; i < N; i++) {
-        cplx acc = 0.0;
-        for (int j = 0; j < N; j++) acc += M0[i * N + j] * tmp[j];
-        x[N + i] = ad * acc;
-    }
+    matvec(N, it->M0, tmp, x + N);
+    for (int i = 0; i < N; i++) x[N + i] = it->adot * x[N + i];
     if (it->wt) x[2 * N] = xt;
 }
 
-/* x = (s_k I - J)^-1 r by Sherman-Morrison (x may not alias r; tmp has 2N entries). */
-static void solve_iter(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
+static void solve_linear(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
+{
+    int N = it->N;
+    cplx xt;
+    const cplx *rb = linear_rhs(it, k, r, x, tmp, &xt);
+    lu_solve(N, it->LU + (size_t)k * N * N, it->piv + (size_t)k * N, x);
+    linear_rest(it, k, rb, x, tmp, xt);
+}
+
+/* x -= (g.x / den_k) w_k: the rank-one term (Sherman-Morrison). */
+static void rank_one(const Iter *it, int k, cplx *x)
 {
     int n = it->n;
-    solve_linear(it, k, r, x, tmp);
     cplx gx = 0.0;
     for (int j = 0; j < n; j++) gx += it->g[j] * x[j];
     cplx c = gx / it->den[k];
     const cplx *w = it->w + (size_t)k * n;
     for (int j = 0; j < n; j++) x[j] -= c * w[j];
+}
+
+/* x = (s_k I - J)^-1 r by Sherman-Morrison (x may not alias r; tmp has 2N entries). */
+static void solve_iter(const Iter *it, int k, const cplx *r, cplx *x, cplx *tmp)
+{
+    solve_linear(it, k, r, x, tmp);
+    rank_one(it, k, x);
+}
+
+/* solve_iter for k = 0 .. K - 1 (x_k = x + k n from r_k = r + k n; tmp has 2 K N entries),
+   four LU solves side by side (lu_solve4): the same values as K calls of solve_iter. */
+static void solve_iter_all(const Iter *it, const cplx *r, cplx *x, cplx *tmp)
+{
+    int N = it->N, n = it->n, K = it->K;
+    const cplx *rb[K];
+    cplx xt[K];
+    for (int k = 0; k < K; k++)
+        rb[k] = linear_rhs(it, k, r + (size_t)k * n, x + (size_t)k * n, tmp + (size_t)k * 2 * N,
+                           &xt[k]);
+    int k = 0;
+    for (; k + 4 <= K; k += 4) {
+        size_t o = (size_t)k * N * N, p = (size_t)k * N;
+        lu_solve4(N, it->LU + o, it->piv + p, x + (size_t)k * n, (size_t)N * N, N, n);
+    }
+    for (; k < K; k++)
+        lu_solve(N, it->LU + (size_t)k * N * N, it->piv + (size_t)k * N, x + (size_t)k * n);
+    for (k = 0; k < K; k++) {
+        linear_rest(it, k, rb[k], x + (size_t)k * n, tmp + (size_t)k * 2 * N, xt[k]);
+        rank_one(it, k, x + (size_t)k * n);
+    }
 }
 
 /* x = (L L^T)^-1 x in place, L lower (row-major): the solves with M = I + gamma S. */
@@ -239,6 +352,41 @@ static void chol_solve(int N, const double *L, double *x)
         for (int c = r + 1; c < N; c++) acc -= L[c * N + r] * x[c];
         x[r] = acc / L[r * N + r];
     }
+}
+
+/* chol_solve for the s stages at once (L_i = L + i N^2, x_i = x + i stride): four
+   substitutions side by side, so that their sums overlap; each the same operations in the
+   same order as chol_solve's. */
+static void chol_solve_stages(int s, int N, const double *L, double *x, int stride)
+{
+    int i = 0;
+    for (; i + 4 <= s; i += 4) {
+        const double *L0 = L + (size_t)i * N * N, *L1 = L0 + (size_t)N * N;
+        const double *L2 = L1 + (size_t)N * N, *L3 = L2 + (size_t)N * N;
+        double *x0 = x + (size_t)i * stride, *x1 = x0 + stride, *x2 = x1 + stride;
+        double *x3 = x2 + stride;
+        for (int r = 0; r < N; r++) {
+            double a0 = x0[r], a1 = x1[r], a2 = x2[r], a3 = x3[r];
+            size_t o = (size_t)r * N;
+            for (int c = 0; c < r; c++) {
+                a0 -= L0[o + c] * x0[c]; a1 -= L1[o + c] * x1[c];
+                a2 -= L2[o + c] * x2[c]; a3 -= L3[o + c] * x3[c];
+            }
+            x0[r] = a0 / L0[o + r]; x1[r] = a1 / L1[o + r];
+            x2[r] = a2 / L2[o + r]; x3[r] = a3 / L3[o + r];
+        }
+        for (int r = N - 1; r >= 0; r--) {
+            double a0 = x0[r], a1 = x1[r], a2 = x2[r], a3 = x3[r];
+            for (int c = r + 1; c < N; c++) {
+                size_t o = (size_t)c * N + r;
+                a0 -= L0[o] * x0[c]; a1 -= L1[o] * x1[c];
+                a2 -= L2[o] * x2[c]; a3 -= L3[o] * x3[c];
+            }
+            size_t d = (size_t)r * N + r;
+            x0[r] = a0 / L0[d]; x1[r] = a1 / L1[d]; x2[r] = a2 / L2[d]; x3[r] = a3 / L3[d];
+        }
+    }
+    for (; i < s; i++) chol_solve(N, L + (size_t)i * N * N, x + (size_t)i * stride);
 }
 
 /* x = Re (s_k I - J)^-1 r for a real r of length n; returns -1 out of memory. */
@@ -301,22 +449,23 @@ static int stage_rhs(int s, int N, const double *L, const double *Q, const doubl
 {
     int n = 2 * N;
     for (int i = 0; i < s; i++) {
-        const double *Zi = Z + (size_t)i * n;
-        for (int j = 0; j < n; j++) Y[j] = y[j] + Zi[j];
-        const double *b = Y, *q = Y + N;
-        const double *fi = f + (size_t)i * N, *Qi = Q + (size_t)i * N, *dQi = dQ + (size_t)i * N;
-        const double *Li = L + (size_t)i * N * N;
+        const double *Zi = Z + (size_t)i * n, *fi = f + (size_t)i * N;
+        double *Yi = Y + (size_t)i * n, *Fi = F + (size_t)i * n;
+        for (int j = 0; j < n; j++) Yi[j] = y[j] + Zi[j];
+        for (int r = 0; r < N; r++) Fi[r] = Yi[N + r] - gamma * fi[r];
+    }
+    chol_solve_stages(s, N, L, F, n);                       /* db/dt = M^-1 (q - gamma f) */
+    for (int i = 0; i < s; i++) {
+        const double *b = Y + (size_t)i * n;
+        const double *Qi = Q + (size_t)i * N, *dQi = dQ + (size_t)i * N;
         double *Fi = F + (size_t)i * n;
-        for (int r = 0; r < N; r++) Fi[r] = q[r] - gamma * fi[r];
-        chol_solve(N, Li, Fi);                              /* db/dt = M^-1 (q - gamma f) */
         double num, den;
         contact_speed(N, b, Fi, Qi, dQi, 1.0, &num, &den);
         if (!(num > 0.0) || !isfinite(num * den)) return 1;
         double inv_adot = den / num;
+        matvec_real(N, Kalpha, b, Fi + N);
         for (int r = 0; r < N; r++) {
-            double acc = 0.0;
-            for (int c = 0; c < N; c++) acc += Kalpha[r * N + c] * b[c];
-            Fi[N + r] = -acc * inv_adot;
+            Fi[N + r] = -Fi[N + r] * inv_adot;
             Fi[r] *= inv_adot;
         }
         for (int j = 0; j < n; j++) if (!isfinite(Fi[j])) return 1;
@@ -384,10 +533,9 @@ static int stage_rhs_motion(int s, int N, const Motion *mo, const MotionTables *
         contact_speed(N, b, Fi, Qi, dQi, v, &num, &den);
         if (!(num > 0.0) || !isfinite(num * den)) return 1;
         double inv_adot = den / num;
+        matvec_real(N, Kalpha, b, Fi + N);
         for (int r = 0; r < N; r++) {
-            double acc = 0.0;
-            for (int c = 0; c < N; c++) acc += Kalpha[r * N + c] * b[c];
-            Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;
+            Fi[N + r] = -(Fi[N + r] + mo->gP[r]) * inv_adot;
             Fi[r] *= inv_adot;
         }
         Fi[2 * N] = inv_adot;
@@ -405,7 +553,7 @@ int stage_rhs_at(int s, int N, const double *Kalpha, double gamma, const double 
                  const double *meff, double *F, double *t_need)
 {
     int n = 2 * N + (mot ? 1 : 0);
-    double *Y = malloc(sizeof(double) * (size_t)n);
+    double *Y = malloc(sizeof(double) * (size_t)s * n);      /* stage_rhs: one per stage */
     if (!Y) return -2;
     int status;
     if (mot) {
@@ -435,7 +583,7 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
                  const double *scale, double tol, int maxiter, double *out, double *t_need)
 {
     int n = 2 * N + (mo ? 1 : 0), K = m + 1;
-    size_t nd = (size_t)s * n + n, nc = (size_t)K * n * 3 + 2 * N;
+    size_t nd = 2 * (size_t)s * n, nc = (size_t)K * (3 * n + 2 * N);
     double *dbuf = malloc(sizeof(double) * nd);
     cplx *cbuf = malloc(sizeof(cplx) * nc);
     if (!dbuf || !cbuf) { free(dbuf); free(cbuf); return -2; }
@@ -480,8 +628,10 @@ static int newton_iter(int s, int N, int m, const double *L, const double *Q, co
                 Rk[j] = acc - sv[k] * W[(size_t)k * n + j];
             }
             if (k == 0) for (int j = 0; j < n; j++) Rk[j] = creal(Rk[j]);
+        }
+        solve_iter_all(&it, R, D, tmpc);
+        for (int k = 0; k < K; k++) {
             cplx *Dk = D + (size_t)k * n;
-            solve_iter(&it, k, Rk, Dk, tmpc);
             if (k == 0) for (int j = 0; j < n; j++) Dk[j] = creal(Dk[j]);
             for (int j = 0; j < n; j++) {
                 double re = creal(Dk[j]) / scale[j], im = cimag(Dk[j]) / scale[j];
@@ -561,14 +711,59 @@ static void hydro_Q(const Hydro *hy, double x, double *Q, double *T)
     }
 }
 
+/* Doubles of scratch tables_point needs: the basis at x and at the G Gauss points, Q at the
+   Gauss points, the same weighted, and the weights. */
+static size_t tables_scratch(const Hydro *hy)
+{
+    size_t nb = (size_t)hy->order + 1, G = (size_t)hy->G, N = (size_t)hy->N;
+    return nb + G * nb + 2 * G * N + G;
+}
+
+/* C (rows x cols, ld ldc) = A (rows x K, ld lda) B (K x cols, ld ldb), or C += with acc; by
+   tiles of 4 x 4 held in registers. Each entry is summed over k in order from 0 (or from C),
+   as the plain triple loop does: the same values to the last bit, fewer loads and stores. */
+static void tile_product(int rows, int cols, int K, const double *A, int lda, const double *B,
+                         int ldb, double *C, int ldc, int acc)
+{
+    for (int i0 = 0; i0 < rows; i0 += 4) {
+        int ni = rows - i0 < 4 ? rows - i0 : 4;
+        for (int j0 = 0; j0 < cols; j0 += 4) {
+            int nj = cols - j0 < 4 ? cols - j0 : 4;
+            if (ni == 4 && nj == 4) {
+                double c[4][4];
+                for (int i = 0; i < 4; i++)
+                    for (int j = 0; j < 4; j++)
+                        c[i][j] = acc ? C[(size_t)(i0 + i) * ldc + j0 + j] : 0.0;
+                for (int k = 0; k < K; k++) {
+                    const double *b = B + (size_t)k * ldb + j0;
+                    for (int i = 0; i < 4; i++) {
+                        double a = A[(size_t)(i0 + i) * lda + k];
+                        for (int j = 0; j < 4; j++) c[i][j] += a * b[j];
+                    }
+                }
+                for (int i = 0; i < 4; i++)
+                    for (int j = 0; j < 4; j++) C[(size_t)(i0 + i) * ldc + j0 + j] = c[i][j];
+            } else {
+                for (int i = i0; i < i0 + ni; i++)
+                    for (int j = j0; j < j0 + nj; j++) {
+                        double c = acc ? C[(size_t)i * ldc + j] : 0.0;
+                        for (int k = 0; k < K; k++) c += A[(size_t)i * lda + k] * B[(size_t)k * ldb + j];
+                        C[(size_t)i * ldc + j] = c;
+                    }
+            }
+        }
+    }
+}
+
 /* Q, Q', f, S and L (the lower Cholesky factor of M = I + gamma S, row-major) at one point x
-   (HydroTables.at, ImpactSystem.tables_at). T is scratch of nb + G N + G doubles. Returns 1
-   if M is not positive definite (the tables are broken). */
+   (HydroTables.at, ImpactSystem.tables_at). T is scratch of tables_scratch(hy) doubles.
+   Returns 1 if M is not positive definite (the tables are broken). */
 static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, double *dQi,
                         double *fi, double *Si, double *Li, double *T)
 {
     int nb = hy->order + 1, N = hy->N, G = hy->G;
-    double *Qg = T + nb, *wt = Qg + (size_t)G * N;
+    double *Tg = T + nb, *Qg = Tg + (size_t)G * nb, *Wg = Qg + (size_t)G * N;
+    double *wt = Wg + (size_t)G * N;
     int j = panel_of(x, hy->P, hy->breaks);
     double lo = hy->breaks[j], hi = hy->breaks[j + 1];
     cheb_basis(x, lo, hi, nb, T);
@@ -578,51 +773,83 @@ static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, dou
         const double *row = cq + (size_t)k * 2 * N;
         for (int r = 0; r < N; r++) { Qi[r] += T[k] * row[2 * r]; dQi[r] += T[k] * row[2 * r + 1]; }
     }
-    /* S and f: the break's values plus Gauss quadrature of (2/pi) x^2 Q Q^T over [lo, a] */
+    /* S and f: the break's values plus Gauss quadrature of (2/pi) x^2 Q Q^T over [lo, a];
+       Q at the Gauss points is their bases times the panel's coefficients */
     double half = 0.5 * (x - lo);
     const double *c0 = hy->coef_Q + (size_t)j * nb * N;
     for (int gq = 0; gq < G; gq++) {
         double xg = lo + half * (hy->gs[gq] + 1.0);
-        double *q = Qg + (size_t)gq * N;
-        cheb_basis(xg, lo, hi, nb, T);
-        for (int r = 0; r < N; r++) q[r] = 0.0;
-        for (int k = 0; k < nb; k++) {
-            const double *row = c0 + (size_t)k * N;
-            for (int r = 0; r < N; r++) q[r] += T[k] * row[r];
-        }
+        cheb_basis(xg, lo, hi, nb, Tg + (size_t)gq * nb);
         wt[gq] = (2.0 / 3.14159265358979323846) * half * hy->gw[gq] * xg * xg;
     }
+    tile_product(G, N, nb, Tg, nb, c0, N, Qg, N, 0);
     const double *Sb = hy->S_breaks + (size_t)j * N * N, *fb = hy->f_breaks + (size_t)j * N;
     for (int r = 0; r < N; r++) {
         double acc = 0.0;
         for (int gq = 0; gq < G; gq++) acc += wt[gq] * Qg[(size_t)gq * N + r];
         fi[r] = fb[r] - acc;
     }
+    /* S = S_break + sum over the Gauss points of (w q_r) q_c, in their order: W^T Qg by
+       tiles of the upper triangle, then mirrored */
+    for (int gq = 0; gq < G; gq++)
+        for (int r = 0; r < N; r++) Wg[(size_t)gq * N + r] = wt[gq] * Qg[(size_t)gq * N + r];
     for (int r = 0; r < N * N; r++) Si[r] = Sb[r];
-    for (int gq = 0; gq < G; gq++) {
-        const double *q = Qg + (size_t)gq * N;
-        for (int r = 0; r < N; r++) {
-            double v = wt[gq] * q[r];
-            double *Sr = Si + (size_t)r * N;
-            for (int c = r; c < N; c++) Sr[c] += v * q[c];
+    for (int r0 = 0; r0 < N; r0 += 4) {
+        int nr = N - r0 < 4 ? N - r0 : 4;
+        for (int c0_ = r0; c0_ < N; c0_ += 4) {
+            int nc = N - c0_ < 4 ? N - c0_ : 4;
+            if (nr == 4 && nc == 4) {
+                double c[4][4];
+                for (int i = 0; i < 4; i++)
+                    for (int jj = 0; jj < 4; jj++) c[i][jj] = Si[(size_t)(r0 + i) * N + c0_ + jj];
+                for (int gq = 0; gq < G; gq++) {
+                    const double *w = Wg + (size_t)gq * N + r0, *q = Qg + (size_t)gq * N + c0_;
+                    for (int i = 0; i < 4; i++)
+                        for (int jj = 0; jj < 4; jj++) c[i][jj] += w[i] * q[jj];
+                }
+                for (int i = 0; i < 4; i++)
+                    for (int jj = 0; jj < 4; jj++) Si[(size_t)(r0 + i) * N + c0_ + jj] = c[i][jj];
+            } else {
+                for (int r = r0; r < r0 + nr; r++)
+                    for (int c = c0_; c < c0_ + nc; c++) {
+                        double acc = Si[(size_t)r * N + c];
+                        for (int gq = 0; gq < G; gq++)
+                            acc += Wg[(size_t)gq * N + r] * Qg[(size_t)gq * N + c];
+                        Si[(size_t)r * N + c] = acc;
+                    }
+            }
         }
     }
     for (int r = 0; r < N; r++)
         for (int c = 0; c < r; c++) Si[r * N + c] = Si[c * N + r];
     /* Cholesky factor of M = I + gamma S, lower, row-major (M is symmetric positive
-       definite: a failure means the tables are broken) */
-    for (int r = 0; r < N; r++) {
-        for (int c = 0; c <= r; c++) {
-            double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);
-            for (int k = 0; k < c; k++) acc -= Li[r * N + k] * Li[c * N + k];
-            if (r == c) {
-                if (!(acc > 0.0)) return 1;
-                Li[r * N + r] = sqrt(acc);
-            } else {
-                Li[r * N + c] = acc / Li[c * N + c];
-            }
-        }
+       definite: a failure means the tables are broken), by columns: the entries below a
+       diagonal are independent sums, taken four at a time so that their additions overlap
+       (each still summed over k in order: the row-by-row loop's values to the last bit) */
+    for (int r = 0; r < N; r++)
         for (int c = r + 1; c < N; c++) Li[r * N + c] = 0.0;
+    for (int c = 0; c < N; c++) {
+        const double *Lc = Li + (size_t)c * N;
+        double acc = gamma * Si[c * N + c] + 1.0;
+        for (int k = 0; k < c; k++) acc -= Lc[k] * Lc[k];
+        if (!(acc > 0.0)) return 1;
+        double d = Li[c * N + c] = sqrt(acc);
+        int r = c + 1;
+        for (; r + 4 <= N; r += 4) {
+            double *L0 = Li + (size_t)r * N, *L1 = L0 + N, *L2 = L1 + N, *L3 = L2 + N;
+            double a0 = gamma * Si[r * N + c] + 0.0, a1 = gamma * Si[(r + 1) * N + c] + 0.0;
+            double a2 = gamma * Si[(r + 2) * N + c] + 0.0, a3 = gamma * Si[(r + 3) * N + c] + 0.0;
+            for (int k = 0; k < c; k++) {
+                a0 -= L0[k] * Lc[k]; a1 -= L1[k] * Lc[k];
+                a2 -= L2[k] * Lc[k]; a3 -= L3[k] * Lc[k];
+            }
+            L0[c] = a0 / d; L1[c] = a1 / d; L2[c] = a2 / d; L3[c] = a3 / d;
+        }
+        for (; r < N; r++) {
+            double *Lr = Li + (size_t)r * N, a0 = gamma * Si[r * N + c] + 0.0;
+            for (int k = 0; k < c; k++) a0 -= Lr[k] * Lc[k];
+            Lr[c] = a0 / d;
+        }
     }
     return 0;
 }
@@ -656,7 +883,7 @@ int stage_tables(int s, int N, int P, int order, int G, const double *a, const d
                  double mu, double *e, double *u, double *meff)
 {
     Hydro hy = {N, P, order, G, breaks, coef_QdQ, coef_Q, S_breaks, f_breaks, gs, gw};
-    double *T = malloc(sizeof(double) * ((size_t)order + 1 + (size_t)G * N + (size_t)G));
+    double *T = malloc(sizeof(double) * tables_scratch(&hy));
     if (!T) return -2;
     int info = 0;
     for (int i = 0; i < s && !info; i++) {
@@ -906,7 +1133,7 @@ int impact_states(int K, int N, int m, const double *tau, const int *step_of,
     Motion mo = {0};
     if (mot) mo = *mot;
     int n = 2 * N + (mot ? 1 : 0), width = 8 + n + 4 * N;
-    size_t nT = (size_t)order + 1 + (size_t)G * N + (size_t)G;
+    size_t nT = tables_scratch(&hy);
     double *buf = malloc(sizeof(double) * (nT + 2 * (size_t)N * N + 6 * (size_t)N));
     if (!buf) return -2;
     double *T = buf, *S = T + nT, *L = S + (size_t)N * N, *Q = L + (size_t)N * N;
