@@ -243,7 +243,7 @@ POINT_PY = "slope = np.concatenate([k.bdot[0], -(self.K_alpha @ k.b[0])]) / k.ad
 BDOT_END_C = "bdot[r] = q[r] - gamma * f[r];"
 K_END_C = ("slope[N + r] = -kb / adot;", "u[N + r] = -kb / (adot * adot);")
 MASS_PY = "np.linalg.inv(self.eye + self.gamma * S)"
-MASS_C = "double acc = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);"
+MASS_C = "Li[r * N + c] = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);"
 FORCE_PY = "F = 2.0 * math.pi * (a * B + np.add.reduce(bddot * f, axis=-1))"
 B_PY = "return (2.0 / math.pi) * a * adot * num"
 T_PY = "return 0.25 * math.pi * np.asarray(a) + np.add.reduce(b * Q, axis=-1)"
@@ -302,19 +302,22 @@ MUTANTS: list[Mutant] = [
        "(3.18), (3.19)", MODAL),
     # --- (3.19): M b' = q - gamma f, q' = -K b / alpha, M = I + gamma S
     *_both("(3.19) sign of gamma f", BDOT_PY, "k.bdot = _matvec(Minv, k.q + g * f)",
-           "Fi[r] = q[r] - gamma * fi[r];", "Fi[r] = q[r] + gamma * fi[r];", "(3.19)", IMP,
+           "Fi[r] = Yi[N + r] - gamma * fi[r];", "Fi[r] = Yi[N + r] + gamma * fi[r];", "(3.19)",
+           IMP,
            c_also=[(BDOT_END_C, BDOT_END_C.replace("- gamma", "+ gamma"))]),
     *_both("(3.19) gamma f x 1.05", BDOT_PY, "k.bdot = _matvec(Minv, k.q - 1.05 * g * f)",
-           "Fi[r] = q[r] - gamma * fi[r];", "Fi[r] = q[r] - 1.05 * gamma * fi[r];", "(3.19)",
+           "Fi[r] = Yi[N + r] - gamma * fi[r];",
+           "Fi[r] = Yi[N + r] - 1.05 * gamma * fi[r];", "(3.19)",
            IMP, c_also=[(BDOT_END_C, BDOT_END_C.replace("- gamma", "- 1.05 * gamma"))]),
     *_both("(3.19) stiffness K b / alpha x 1.05", SLOPE_PY,
            "np.concatenate([k.bdot, -1.05 * _matvec(self.K_alpha, k.b)], axis=1)",
-           "Fi[N + r] = -acc * inv_adot;", "Fi[N + r] = -1.05 * acc * inv_adot;", "(3.19)",
+           "Fi[N + r] = -Fi[N + r] * inv_adot;",
+           "Fi[N + r] = -1.05 * Fi[N + r] * inv_adot;", "(3.19)",
            IMP, py_also=[(POINT_PY, POINT_PY.replace("-(self", "-1.05 * (self"))],
            c_also=[(a, a.replace("-kb", "-1.05 * kb")) for a in K_END_C]),
     *_both("(3.19) sign of K b / alpha", SLOPE_PY,
            "np.concatenate([k.bdot, _matvec(self.K_alpha, k.b)], axis=1)",
-           "Fi[N + r] = -acc * inv_adot;", "Fi[N + r] = acc * inv_adot;", "(3.19)", IMP,
+           "Fi[N + r] = -Fi[N + r] * inv_adot;", "Fi[N + r] = Fi[N + r] * inv_adot;", "(3.19)", IMP,
            py_also=[(POINT_PY, POINT_PY.replace("-(self", "(self"))],
            c_also=[(a, a.replace("-kb", "kb")) for a in K_END_C]),
     *_both("(3.19) added mass gamma S x 1.05", MASS_PY,
@@ -453,8 +456,8 @@ MUTANTS: list[Mutant] = [
        "slope = (self._finite_input(V_end, t1) / V0 - v) / (1.05 * (b - a))", "(M42)",
        ITERATED),
     _m("gs P x 1.05 in the C stage right-hand sides", C,
-       "Fi[N + r] = -(acc + mo->gP[r]) * inv_adot;",
-       "Fi[N + r] = -(acc + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL,
+       "Fi[N + r] = -(Fi[N + r] + mo->gP[r]) * inv_adot;",
+       "Fi[N + r] = -(Fi[N + r] + 1.05 * mo->gP[r]) * inv_adot;", "(M22)", MOTION_KERNEL,
        also=[(a, a.replace("mo.gP[r]", "1.05 * mo.gP[r]"))
              for a in ("slope[N + r] = -(kb + mo.gP[r]) / adot;",
                        "u[N + r] = -(kb + mo.gP[r]) / (adot * adot);")]),

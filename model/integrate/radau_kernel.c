@@ -719,11 +719,12 @@ static size_t tables_scratch(const Hydro *hy)
     return nb + G * nb + 2 * G * N + G;
 }
 
-/* C (rows x cols, ld ldc) = A (rows x K, ld lda) B (K x cols, ld ldb), or C += with acc; by
-   tiles of 4 x 4 held in registers. Each entry is summed over k in order from 0 (or from C),
-   as the plain triple loop does: the same values to the last bit, fewer loads and stores. */
-static void tile_product(int rows, int cols, int K, const double *A, int lda, const double *B,
-                         int ldb, double *C, int ldc, int acc)
+/* C (rows x cols, ld ldc) = A (rows x K, entry (i, k) at A[i ai + k ak]) B (K x cols, ld ldb),
+   or C += with acc; by tiles of 4 x 4 held in registers. Each entry is summed over k in
+   order from 0 (or from C), as the plain triple loop does: the same values to the last bit,
+   fewer loads and stores. */
+static void tile_product(int rows, int cols, int K, const double *A, int ai, int ak,
+                         const double *B, int ldb, double *C, int ldc, int acc)
 {
     for (int i0 = 0; i0 < rows; i0 += 4) {
         int ni = rows - i0 < 4 ? rows - i0 : 4;
@@ -737,7 +738,7 @@ static void tile_product(int rows, int cols, int K, const double *A, int lda, co
                 for (int k = 0; k < K; k++) {
                     const double *b = B + (size_t)k * ldb + j0;
                     for (int i = 0; i < 4; i++) {
-                        double a = A[(size_t)(i0 + i) * lda + k];
+                        double a = A[(size_t)(i0 + i) * ai + (size_t)k * ak];
                         for (int j = 0; j < 4; j++) c[i][j] += a * b[j];
                     }
                 }
@@ -747,7 +748,8 @@ static void tile_product(int rows, int cols, int K, const double *A, int lda, co
                 for (int i = i0; i < i0 + ni; i++)
                     for (int j = j0; j < j0 + nj; j++) {
                         double c = acc ? C[(size_t)i * ldc + j] : 0.0;
-                        for (int k = 0; k < K; k++) c += A[(size_t)i * lda + k] * B[(size_t)k * ldb + j];
+                        for (int k = 0; k < K; k++)
+                            c += A[(size_t)i * ai + (size_t)k * ak] * B[(size_t)k * ldb + j];
                         C[(size_t)i * ldc + j] = c;
                     }
             }
@@ -777,12 +779,21 @@ static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, dou
        Q at the Gauss points is their bases times the panel's coefficients */
     double half = 0.5 * (x - lo);
     const double *c0 = hy->coef_Q + (size_t)j * nb * N;
+    /* the bases at the Gauss points by degree (Tg[k G + gq]), cheb_basis's recurrence for
+       all points at once */
     for (int gq = 0; gq < G; gq++) {
         double xg = lo + half * (hy->gs[gq] + 1.0);
-        cheb_basis(xg, lo, hi, nb, Tg + (size_t)gq * nb);
+        double t = (2.0 * xg - lo - hi) / (hi - lo);
+        Tg[gq] = 1.0;
+        if (nb > 1) Tg[G + gq] = t < -1.0 ? -1.0 : (t > 1.0 ? 1.0 : t);
         wt[gq] = (2.0 / 3.14159265358979323846) * half * hy->gw[gq] * xg * xg;
     }
-    tile_product(G, N, nb, Tg, nb, c0, N, Qg, N, 0);
+    for (int k = 2; k < nb; k++) {
+        const double *t = Tg + G, *p1 = Tg + (size_t)(k - 1) * G, *p2 = Tg + (size_t)(k - 2) * G;
+        double *tk = Tg + (size_t)k * G;
+        for (int gq = 0; gq < G; gq++) tk[gq] = 2.0 * t[gq] * p1[gq] - p2[gq];
+    }
+    tile_product(G, N, nb, Tg, 1, G, c0, N, Qg, N, 0);
     const double *Sb = hy->S_breaks + (size_t)j * N * N, *fb = hy->f_breaks + (size_t)j * N;
     for (int r = 0; r < N; r++) {
         double acc = 0.0;
@@ -823,22 +834,25 @@ static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, dou
     for (int r = 0; r < N; r++)
         for (int c = 0; c < r; c++) Si[r * N + c] = Si[c * N + r];
     /* Cholesky factor of M = I + gamma S, lower, row-major (M is symmetric positive
-       definite: a failure means the tables are broken), by columns: the entries below a
-       diagonal are independent sums, taken four at a time so that their additions overlap
-       (each still summed over k in order: the row-by-row loop's values to the last bit) */
-    for (int r = 0; r < N; r++)
+       definite: a failure means the tables are broken), by columns: M's lower triangle is
+       written into L first, then the entries below each diagonal, independent sums, are
+       taken four at a time so that their additions overlap (each still summed over k in
+       order: the row-by-row loop's values to the last bit) */
+    for (int r = 0; r < N; r++) {
+        for (int c = 0; c <= r; c++)
+            Li[r * N + c] = gamma * Si[r * N + c] + (r == c ? 1.0 : 0.0);
         for (int c = r + 1; c < N; c++) Li[r * N + c] = 0.0;
+    }
     for (int c = 0; c < N; c++) {
-        const double *Lc = Li + (size_t)c * N;
-        double acc = gamma * Si[c * N + c] + 1.0;
+        double *Lc = Li + (size_t)c * N;
+        double acc = Lc[c];
         for (int k = 0; k < c; k++) acc -= Lc[k] * Lc[k];
         if (!(acc > 0.0)) return 1;
-        double d = Li[c * N + c] = sqrt(acc);
+        double d = Lc[c] = sqrt(acc);
         int r = c + 1;
         for (; r + 4 <= N; r += 4) {
             double *L0 = Li + (size_t)r * N, *L1 = L0 + N, *L2 = L1 + N, *L3 = L2 + N;
-            double a0 = gamma * Si[r * N + c] + 0.0, a1 = gamma * Si[(r + 1) * N + c] + 0.0;
-            double a2 = gamma * Si[(r + 2) * N + c] + 0.0, a3 = gamma * Si[(r + 3) * N + c] + 0.0;
+            double a0 = L0[c], a1 = L1[c], a2 = L2[c], a3 = L3[c];
             for (int k = 0; k < c; k++) {
                 a0 -= L0[k] * Lc[k]; a1 -= L1[k] * Lc[k];
                 a2 -= L2[k] * Lc[k]; a3 -= L3[k] * Lc[k];
@@ -846,7 +860,7 @@ static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, dou
             L0[c] = a0 / d; L1[c] = a1 / d; L2[c] = a2 / d; L3[c] = a3 / d;
         }
         for (; r < N; r++) {
-            double *Lr = Li + (size_t)r * N, a0 = gamma * Si[r * N + c] + 0.0;
+            double *Lr = Li + (size_t)r * N, a0 = Lr[c];
             for (int k = 0; k < c; k++) a0 -= Lr[k] * Lc[k];
             Lr[c] = a0 / d;
         }
