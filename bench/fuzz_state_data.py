@@ -1,8 +1,8 @@
 """Fuzzing restored solver states (issue 16, Build 4: a saved state is data, checked on load).
 
     python bench/fuzz_state_data.py [--mutations 2000] [--seed 1] [--batch 250] [--jobs 0]
-                                    [--fmu ConeFMU.fmu | --fmu build] [--timeout 120]
-                                    [--json out.json] [--show 5]
+                                    [--fmu ConeFMU.fmu | --fmu DropBody.fmu | --fmu build
+                                     [--body]] [--timeout 120] [--json out.json] [--show 5]
 
 The state an FMU hands out is model.Solver.get_state_data()'s plain data (conefmu/fmi/
 state.py writes and reads its bytes and refuses anything outside its encoding; the format's
@@ -23,6 +23,10 @@ serialised state of a base instance decoded with the FMU's own copy of the forma
 variables, phase, solver), mutated, encoded again (a mutation the writer refuses, a NaN in
 the JSON meta say, is `unencodable`), deserialised and set into a new instance, then 5
 doSteps. The children import only fmpy and numpy, so the FMU runs the packages it ships.
+With --fmu DropBody.fmu (or --fmu build --body) the states are DropBody's (the body of the
+coupled drop: its parameters, the body's five numbers, the outputs, the communication
+point): four scenes (the plain and the corrected scheme, with and without extrapolation,
+early and late), whose inputs (force, added mass, rest force, dP_e/dt) change every step.
 
 Outcomes counted: `refused` (ValueError or TypeError from set_state_data, or with --fmu
 a failed fmi2DeSerializeFMUstate/fmi2SetFMUstate that logged its reason), `ran`,
@@ -68,6 +72,9 @@ sys.path.insert(0, str(ROOT / "bench"))
 from fuzz_fmu import _run_child  # noqa: E402
 STEPS = 5
 SCENES = (("constant", 0.3), ("constant", 2.5), ("free", 0.4), ("input", 0.4), ("input", 2.2))
+# DropBody's scenes (--fmu DropBody.fmu): the scheme and how many steps of DT_BODY before
+BODY_SCENES = (("plain", 3), ("plain", 40), ("corrected", 10), ("extrapolated", 25))
+DT_BODY = 1e-4
 NUMBERS = [0, -1, 1, 2**31, -2**63, 10**6, 0.0, -0.0, 1e-300, -1e-3, 1e308, math.nan,
            math.inf, -math.inf, True, False, None, "x"]
 
@@ -214,11 +221,10 @@ def run_one(scene, data):
     return "ran", ""
 
 
-def _begin(i, which, paths, inject):
+def _begin(i, scene, paths, inject):
     """Say which mutation runs now (the parent blames it if the child dies or hangs), then
     the faults injected by the test of this harness."""
-    print(json.dumps({"begin": i, "scene": "%s@%g" % SCENES[which], "paths": paths}),
-          flush=True)
+    print(json.dumps({"begin": i, "scene": "%s@%g" % scene, "paths": paths}), flush=True)
     if inject.get("crash") == str(i):
         os.abort()
     if inject.get("hang") == str(i):
@@ -233,7 +239,7 @@ def child_main(seed, first, count, unzip_dir=None):
     bases = [_scene(kind, until)[0].get_state_data() for kind, until in SCENES]
     for i in range(first, first + count):
         which, data, paths = mutation(seed, i, bases)
-        _begin(i, which, paths, inject)
+        _begin(i, SCENES[which], paths, inject)
         outcome, detail = run_one(SCENES[which], data)
         print(json.dumps({"i": i, "scene": "%s@%g" % SCENES[which], "paths": paths,
                           "outcome": outcome, "detail": detail}), flush=True)
@@ -302,9 +308,24 @@ def fmu_child_main(seed, first, count, unzip_dir):
     outs = [v for v in md.modelVariables if v.causality == "output"]
     vr_real = [v.valueReference for v in outs if v.type == "Real"]
     vr_int = [v.valueReference for v in outs if v.type == "Integer"]
-    defaults = {n: float(var[n].start) for n in ("R", "beta", "V")}
-    T = defaults["R"] * math.sin(defaults["beta"]) / defaults["V"]
-    dt = T / 40
+    body = md.coSimulation.modelIdentifier == "DropBody"
+    scenes = BODY_SCENES if body else SCENES
+    if body:
+        dt = DT_BODY
+    else:
+        defaults = {n: float(var[n].start) for n in ("R", "beta", "V")}
+        dt = defaults["R"] * math.sin(defaults["beta"]) / defaults["V"] / 40
+
+    def set_inputs(fmu, k, kind):
+        if body:                      # inputs that change every step, as a cone's would
+            vr = [var[n].valueReference for n in ("F", "m_added", "F_rest", "Pdot_e")]
+            x = k * dt / 1e-3
+            values = [400.0 * x, 0.8 * x * x, 300.0 * x, 2.0 * x]
+            if kind == "plain":
+                values[1:] = [0.0, 0.0, 0.0]
+            fmu.setReal(vr, values)
+        elif kind == "input":
+            fmu.setReal([var["V_in"].valueReference], [defaults["V"]])
 
     class Host:
         def __init__(self, name):
@@ -322,10 +343,12 @@ def fmu_child_main(seed, first, count, unzip_dir):
                                  instanceName=name)
             self.fmu.instantiate(callbacks=cb, loggingOn=True)
 
-        def step(self, k, motion):
-            if motion == "input":
-                self.fmu.setReal([var["V_in"].valueReference], [defaults["V"]])
+        def step(self, k, kind):
+            set_inputs(self.fmu, k, kind)
             self.fmu.doStep(currentCommunicationPoint=k * dt, communicationStepSize=dt)
+            return self.outputs()
+
+        def outputs(self):
             return list(self.fmu.getReal(vr_real)) + list(self.fmu.getInteger(vr_int))
 
         def message(self):
@@ -337,31 +360,37 @@ def fmu_child_main(seed, first, count, unzip_dir):
             self.fmu.freeInstance()
             self.fmu.component = None            # never twice (tests/support/hosts.py)
 
-    def base(motion, until):
+    def base(kind, until):
         host = Host("base")
         host.fmu.setupExperiment(startTime=0.0)
-        host.fmu.setInteger([var["N"].valueReference], [FMU_N])
-        host.fmu.setString([var["motion"].valueReference], [motion.replace("free",
-                                                                           "free_drop")])
+        if body:
+            steps = until
+            host.fmu.setBoolean([var["corrected"].valueReference], [kind != "plain"])
+            host.fmu.setInteger([var["extrapolate"].valueReference], [kind == "extrapolated"])
+        else:
+            steps = int(round(until * 40))
+            host.fmu.setInteger([var["N"].valueReference], [FMU_N])
+            host.fmu.setString([var["motion"].valueReference], [kind.replace("free",
+                                                                             "free_drop")])
         host.fmu.enterInitializationMode()
         host.fmu.exitInitializationMode()
-        for k in range(int(round(until * 40))):
-            host.step(k, motion)
+        for k in range(steps):
+            host.step(k, kind)
         state = host.fmu.getFMUstate()
         blob = bytes(host.fmu.serializeFMUstate(state))
         host.fmu.freeFMUstate(state)
         host.free()
         meta, tree = fmt.loads(blob)
-        return {"meta": meta, "tree": tree}, int(round(until * 40))
+        return {"meta": meta, "tree": tree}, steps
 
     inject = dict(x.split(":") for x in filter(None, os.environ.get(
         "FUZZ_STATE_INJECT", "").split(",")))
-    bases, k0 = zip(*(base(kind, until) for kind, until in SCENES), strict=True)
+    bases, k0 = zip(*(base(kind, until) for kind, until in scenes), strict=True)
     for i in range(first, first + count):
         which, data, paths = mutation(seed, i, list(bases))
-        _begin(i, which, paths, inject)
-        motion = SCENES[which][0]
-        rec = {"i": i, "scene": "%s@%g" % SCENES[which], "paths": paths, "detail": ""}
+        _begin(i, scenes[which], paths, inject)
+        motion = scenes[which][0]
+        rec = {"i": i, "scene": "%s@%g" % scenes[which], "paths": paths, "detail": ""}
         try:
             blob = fmt.dumps(data["meta"], data["tree"])
         except (TypeError, ValueError, KeyError):
@@ -384,11 +413,14 @@ def fmu_child_main(seed, first, count, unzip_dir):
         else:
             rec["outcome"] = "ran"
             try:
-                for k in range(k0[which], k0[which] + STEPS):
-                    values = host.step(k, motion)
-                    if not all(np.isfinite(values)):
-                        rec["outcome"], rec["detail"] = "nan_output", f"step {k}"
-                        break
+                # what a master reads right after the restore, before any step
+                if not all(np.isfinite(host.outputs())):
+                    rec["outcome"], rec["detail"] = "nan_output", "after the restore"
+                else:
+                    for k in range(k0[which], k0[which] + STEPS):
+                        if not all(np.isfinite(host.step(k, motion))):
+                            rec["outcome"], rec["detail"] = "nan_output", f"step {k}"
+                            break
             except FMICallException:
                 message = host.message()
                 rec["outcome"], rec["detail"] = _fmu_run_error(message), message[:200]
@@ -439,8 +471,10 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=0, help="parallel children (0: CPU count)")
     ap.add_argument("--timeout", type=float, default=120.0,
                     help="seconds a mutation may take (the child's set-up included)")
-    ap.add_argument("--fmu", help="mutate ConeFMU states through fmpy instead: this FMU, or "
-                    "'build' for one built from this tree")
+    ap.add_argument("--fmu", help="mutate FMU states through fmpy instead: this FMU (ConeFMU "
+                    "or DropBody), or 'build' for one built from this tree")
+    ap.add_argument("--body", action="store_true",
+                    help="with --fmu build: DropBody's states, not ConeFMU's")
     ap.add_argument("--json", help="write the summary here")
     ap.add_argument("--show", type=int, default=5, help="failures shown")
     args = ap.parse_args(argv)
@@ -453,8 +487,9 @@ def main(argv=None) -> int:
             fmu = args.fmu
             if fmu == "build":
                 sys.path.insert(0, str(ROOT))
-                from conefmu.build import build
-                fmu = build(Path(scratch, "fmu"), n_max=20)
+                from conefmu.build import build, build_body
+                fmu = (build_body(Path(scratch, "fmu")) if args.body
+                       else build(Path(scratch, "fmu"), n_max=20))
             unzip_dir = fmpy.extract(str(fmu), unzipdir=str(Path(scratch, "unzipped")))
         with ThreadPoolExecutor(jobs) as pool:
             batches = pool.map(lambda s: run_batch(args.seed, s, min(args.batch,

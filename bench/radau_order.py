@@ -167,8 +167,10 @@ def cost_split(cone, N, repeats=10):
     parts = {
         "stage tables (C: Q, Q', S, f and the Cholesky factor of M at the 7 stages)":
             cum("stage_tables", "kernel.py"),
-        "Newton iterations and error estimate (C: radau_attempt)": cum("attempt"),
-        "factorisations (C: four N x N, with the rank-one update)": cum("factor"),
+        # kernel.py's wrappers only: CompiledBackend.attempt and .factor (radau.py) share
+        # their names and call them (counting both counted the C twice)
+        "Newton iterations and error estimate (C: radau_attempt)": cum("attempt", "kernel.py"),
+        "factorisations (C: four N x N, with the rank-one update)": cum("factor", "kernel.py"),
         "Jacobian parts (read off the end point's C values)": cum("jacobian", "radau.py"),
         "end point (C: kinematics, slope, Jacobian parts)": cum("end_point", "radau.py"),
     }

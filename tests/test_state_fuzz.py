@@ -8,9 +8,10 @@ exception, no NaN or inf output, no child that dies or hangs. Then 500 mutations
 ConeFMU states through fmpy (the FMU's own state format decoded, mutated, encoded again,
 fmi2DeSerializeFMUstate + fmi2SetFMUstate into a new instance, 5 doSteps): every refusal and
 every failed step logs its reason, no exception of another kind, no NaN output under an OK
-status, no host crash. A test injects a crash and a hang into the harness's children to
-show that it counts them, and one checks that bench/fuzz_state_bytes.py (the byte format's
-coverage-guided fuzzer, run by hand with atheris) frames its inputs as states `loads` reads.
+status, no host crash; and 300 of DropBody's states the same way. A test injects a crash
+and a hang into the harness's children to show that it counts them, and one checks that
+bench/fuzz_state_bytes.py (the byte format's coverage-guided fuzzer, run by hand with
+atheris) frames its inputs as states `loads` reads.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from conefmu.build import build
+from conefmu.build import build, build_body
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "bench" / "fuzz_state_data.py"
@@ -64,6 +65,23 @@ def test_fuzz_500_fmu_states(fmu, tmp_path):
     # the refusals name what is wrong: a parameter, a variable, a part of the solver
     said = " ".join(s["messages"])
     for words in ("parameter '", "FMU state refused: stepper", "FMU state: Real variable"):
+        assert words in said
+
+
+def test_fuzz_300_drop_body_states(tmp_path_factory, tmp_path):
+    """DropBody's states (the body of the coupled drop, in four scenes with inputs that change
+    every step): every refusal names its reason, no crash, no NaN under an OK status."""
+    body = build_body(tmp_path_factory.mktemp("state_fuzz_body"))
+    proc, s = run_fuzz(tmp_path, "--fmu", body, "--mutations", 300, "--batch", 150, "--seed",
+                       20261222)
+    assert s is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert s["failures"] == [], s["failures"][:5]
+    assert proc.returncode == 0 and s["recorded"] == 300
+    counts = s["counts"]
+    assert set(counts) <= {"refused", "ran", "run_error", "unencodable"}
+    assert counts["refused"] > 100 and counts["ran"] > 50
+    said = " ".join(s["messages"])
+    for words in ("FMU state refused: body", "FMU state: Real variable", "parameter '"):
         assert words in said
 
 
