@@ -1,6 +1,7 @@
 """The compiled Radau kernel against another version of its C source, in one process.
 
     python bench/bench_kernel.py --against REV [--rounds 5] [--runs 10] [--N 20]
+    python bench/bench_kernel.py --source OTHER.c ...
 
 REV's model/integrate/radau_kernel.c (any git revision whose C functions take the arguments
 this tree's kernel.py passes: _SIGNATURES) is compiled with the flags kernel.py uses and
@@ -39,11 +40,15 @@ ENTRY_POINTS = ("stage_tables", "radau_attempt", "radau_factor", "end_point",
                 "impact_states")
 
 
-def build_other(rev: str, folder: Path):
-    """REV's kernel source compiled like kernel._build, loaded with this tree's signatures."""
-    src = subprocess.run(["git", "-C", str(ROOT), "show",
-                          f"{rev}:model/integrate/radau_kernel.c"],
-                         capture_output=True, text=True, check=True).stdout
+def build_other(rev: str | None, source: Path | None, folder: Path):
+    """REV's kernel source (or the file `source`) compiled like kernel._build, loaded with
+    this tree's signatures."""
+    if source is not None:
+        src = Path(source).read_text()
+    else:
+        src = subprocess.run(["git", "-C", str(ROOT), "show",
+                              f"{rev}:model/integrate/radau_kernel.c"],
+                             capture_output=True, text=True, check=True).stdout
     c = folder / "radau_kernel_other.c"
     c.write_text(src)
     so = folder / "radau_kernel_other.so"
@@ -80,7 +85,9 @@ def _result_arrays(r):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--against", required=True, help="git revision of the other C source")
+    other = ap.add_mutually_exclusive_group(required=True)
+    other.add_argument("--against", help="git revision of the other C source")
+    other.add_argument("--source", type=Path, help="the other C source itself")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--runs", type=int, default=10)
     ap.add_argument("--N", type=int, default=20)
@@ -91,7 +98,7 @@ def main(argv=None) -> int:
     cone = model.Cone()
     this = kernel.lib()
     with tempfile.TemporaryDirectory(prefix="conefmu_bench_kernel_") as tmp:
-        libs = {"other": build_other(args.against, Path(tmp)), "this": this}
+        libs = {"other": build_other(args.against, args.source, Path(tmp)), "this": this}
 
         def use(cdll):
             kernel._state["lib"] = cdll
@@ -121,10 +128,11 @@ def main(argv=None) -> int:
         finally:
             use(this)
     n = args.rounds * args.runs
+    label = args.against or args.source.name
     print(f"case 2, V = 12 m/s, N = {args.N}: model.simulate with this tree's kernel and with "
-          f"{args.against}'s ({args.rounds} rounds x {args.runs} runs, interleaved)")
+          f"{label}'s ({args.rounds} rounds x {args.runs} runs, interleaved)")
     print(f"  same run to the last bit: {same}")
-    print(f"  {'CPU per run [ms]':28s} {args.against:>12s} {'this':>12s} {'ratio':>8s}")
+    print(f"  {'CPU per run [ms]':28s} {label[:12]:>12s} {'this':>12s} {'ratio':>8s}")
     best = {k: min(v) for k, v in cpu.items()}
     med = {k: statistics.median(v) for k, v in cpu.items()}
     for label, d in (("best of rounds", best), ("median of rounds", med)):
@@ -137,7 +145,7 @@ def main(argv=None) -> int:
         if o or t:
             print(f"  {fn:28s} {1e3 * o / n:12.2f} {1e3 * t / n:12.2f} "
                   f"{(t / o if o else float('nan')):8.3f}")
-    summary = {"against": args.against, "N": args.N, "same_run": same,
+    summary = {"against": label, "N": args.N, "same_run": same,
                "cpu_ms": {k: 1e3 * v for k, v in best.items()},
                "ratio_best": best["this"] / best["other"],
                "ratio_median": med["this"] / med["other"],

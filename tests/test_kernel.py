@@ -11,10 +11,12 @@ warning; CONEFMU_KERNEL selects either."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -399,3 +401,26 @@ def test_the_addresses_a_backend_holds_are_its_own_after_a_copy():
         assert meth.address == meth.pointers.ctypes.data
         assert mo.P_address == mo.P.ctypes.data
         assert mo.address() != solver.stepper.backend.motion.address()
+
+
+def test_bench_kernel_compares_two_kernels_and_their_runs(tmp_path):
+    """bench/bench_kernel.py loads another kernel source beside this one and checks the two
+    give the same run to the last bit: the same source passes, one with a sum taken in
+    another order (the added mass's Gauss sum from the last point down) is caught."""
+    script = Path(__file__).resolve().parents[1] / "bench" / "bench_kernel.py"
+    src = kernel.SOURCE.read_text()
+    old = "for (int gq = 0; gq < G; gq++) acc += wt[gq] * Qg[(size_t)gq * N + r];"
+    assert src.count(old) == 1
+    other = tmp_path / "reordered.c"
+    other.write_text(src.replace(old, "for (int gq = G - 1; gq >= 0; gq--) "
+                                      "acc += wt[gq] * Qg[(size_t)gq * N + r];"))
+    same = tmp_path / "same.c"
+    same.write_text(src)
+    outcomes = {}
+    for f in (same, other):
+        proc = subprocess.run([sys.executable, str(script), "--source", str(f), "--rounds", "1",
+                               "--runs", "1", "--N", "8"], capture_output=True, text=True,
+                              timeout=300)
+        summary = json.loads(proc.stdout.strip().splitlines()[-1].removeprefix("SUMMARY "))
+        outcomes[f.name] = (proc.returncode, summary["same_run"])
+    assert outcomes == {"same.c": (0, True), "reordered.c": (1, False)}
