@@ -190,7 +190,7 @@ def lib():
                                + "; ".join(_state.get("build_errors", ["no C compiler"])))
         if cdll is None and _compilers():
             warnings.warn("conefmu: the compiled Radau kernel could not be built; radau13 "
-                          "runs its numpy code (about 3x the CPU per step): "
+                          "runs its numpy code (3-5x the CPU per step): "
                           + "; ".join(_state.get("build_errors", []))[:500],
                           RuntimeWarning, stacklevel=2)
         _state["lib"], _state["origin"] = cdll, origin if cdll is not None else "numpy"
