@@ -1,6 +1,7 @@
 """The compiled kernel under valgrind's memcheck: no read or write out of bounds, no use of
 an uninitialised value, in runs that take every entry point of radau_kernel.c (the Radau
-attempt, the stage tables, the end points and the output states) at constant speed, in a
+attempt, the stage tables, the end points and the output states; N = 7 and 8, radau9 and
+radau13, so the four-wide blocks' edges too) at constant speed, in a
 free drop, with a prescribed speed that grows its pieces, and with an input speed whose
 buffers move, restored and deep-copied on the way with the original dropped (which read
 freed memory before f851849).
@@ -37,8 +38,11 @@ from model.integrate import kernel
 assert kernel.available()
 cone = model.Cone.case1()
 T = cone.T_sc
-for mo in (None, FreeDrop(5.0), PrescribedSpeed(lambda t: cone.V * (1 - 30 * t))):
-    s = model.Solver(cone, 8, z0=1e-4, **({} if mo is None else {"motion": mo}))
+# N = 7 and radau9 (3 systems, 5 stages) for the kernel's edge tiles and left-over solves
+for mo, N, method in ((None, 8, "radau13"), (None, 7, "radau9"), (FreeDrop(5.0), 7, "radau13"),
+                      (PrescribedSpeed(lambda t: cone.V * (1 - 30 * t)), 8, "radau13")):
+    s = model.Solver(cone, N, z0=1e-4, method=method,
+                     **({} if mo is None else {"motion": mo}))
     for t in np.linspace(1e-5, 1.5 * T, 25):
         s.advance_to(t)
     assert s.stepper.backend.name == "compiled"
