@@ -123,15 +123,16 @@ def test_end_point_kinematics_slope_and_jacobian_equal_the_numpy_ones():
         assert np.abs(x - ref).max() <= 1e-12 * max(np.abs(ref).max(), 1e-300), name
 
 
-@pytest.mark.parametrize("rtol", [1e-6, 1e-9])
-def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
+def _same_steps(monkeypatch, N, method, rtol, n_times):
+    """A run of case 2 with the compiled kernel and one with its numpy code: the same steps
+    and right-hand sides, F and b to 1e-9."""
     cone = model.Cone.case2(12.0)
-    t = np.linspace(0.0, 2.5 * cone.T_sc, 120)
+    t = np.linspace(0.0, 2.5 * cone.T_sc, n_times)
     runs = {}
     for mode in ("compiled", "numpy"):
         if mode == "numpy":
             monkeypatch.setattr(kernel, "available", lambda: False)
-        solver = model.Solver(cone, 20, method="radau13", rtol=rtol)
+        solver = model.Solver(cone, N, method=method, rtol=rtol)
         assert solver.stepper.backend.name == mode
         snaps = solver.sample(t)
         runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),
@@ -140,6 +141,11 @@ def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
     assert (n_c, f_c) == (n_n, f_n)
     assert np.abs(F_c - F_n).max() <= 1e-9 * np.abs(F_n).max()
     assert np.abs(b_c - b_n).max() <= 1e-9 * np.abs(b_n).max()
+
+
+@pytest.mark.parametrize("rtol", [1e-6, 1e-9])
+def test_compiled_and_numpy_runs_take_the_same_steps(monkeypatch, rtol):
+    _same_steps(monkeypatch, 20, "radau13", rtol, 120)
 
 
 @pytest.mark.parametrize("N, method", [(7, "radau13"), (13, "radau9"), (3, "radau13")])
@@ -147,21 +153,7 @@ def test_compiled_and_numpy_runs_take_the_same_steps_at_other_sizes(monkeypatch,
     """Sizes that are not multiples of the kernel's four-wide blocks (edge tiles of S, the
     Cholesky columns and the matrix-vector products left over) and radau9's three systems
     (its LU solves one by one, radau13's four side by side)."""
-    cone = model.Cone.case2(12.0)
-    t = np.linspace(0.0, 2.5 * cone.T_sc, 60)
-    runs = {}
-    for mode in ("compiled", "numpy"):
-        if mode == "numpy":
-            monkeypatch.setattr(kernel, "available", lambda: False)
-        solver = model.Solver(cone, N, method=method, rtol=1e-9)
-        assert solver.stepper.backend.name == mode
-        snaps = solver.sample(t)
-        runs[mode] = (solver.nsteps, solver.nfev, np.array([s.F for s in snaps]),
-                      np.array([s.b for s in snaps]))
-    (n_c, f_c, F_c, b_c), (n_n, f_n, F_n, b_n) = runs["compiled"], runs["numpy"]
-    assert (n_c, f_c) == (n_n, f_n)
-    assert np.abs(F_c - F_n).max() <= 1e-9 * np.abs(F_n).max()
-    assert np.abs(b_c - b_n).max() <= 1e-9 * np.abs(b_n).max()
+    _same_steps(monkeypatch, N, method, 1e-9, 60)
 
 
 def test_saved_state_repeats_the_compiled_run_to_the_last_bit():

@@ -53,36 +53,34 @@ def fmu(tmp_path_factory):
     return build(tmp_path_factory.mktemp("state_fuzz_fmu"), n_max=20)
 
 
-def test_fuzz_500_fmu_states(fmu, tmp_path):
-    proc, s = run_fuzz(tmp_path, "--fmu", fmu, "--mutations", 500, "--batch", 250, "--seed",
-                       20261222)
+def _fmu_campaign(tmp_path, fmu, mutations, min_refused, reasons):
+    """A campaign of `mutations` through fmpy: no failure, everything recorded, at least
+    `min_refused` refusals and 50 runs, and the refusals name what is wrong (`reasons`)."""
+    proc, s = run_fuzz(tmp_path, "--fmu", fmu, "--mutations", mutations, "--batch",
+                       mutations // 2, "--seed", 20261222)
     assert s is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert s["failures"] == [], s["failures"][:5]
-    assert proc.returncode == 0 and s["recorded"] == 500
+    assert proc.returncode == 0 and s["recorded"] == mutations
     counts = s["counts"]
     assert set(counts) <= {"refused", "ran", "run_error", "unencodable"}
-    assert counts["refused"] > 250 and counts["ran"] > 50
-    # the refusals name what is wrong: a parameter, a variable, a part of the solver
+    assert counts["refused"] > min_refused and counts["ran"] > 50
     said = " ".join(s["messages"])
-    for words in ("parameter '", "FMU state refused: stepper", "FMU state: Real variable"):
+    for words in reasons:
         assert words in said
+
+
+def test_fuzz_500_fmu_states(fmu, tmp_path):
+    # the refusals name a parameter, a variable, a part of the solver
+    _fmu_campaign(tmp_path, fmu, 500, 250, ("parameter '", "FMU state refused: stepper",
+                                            "FMU state: Real variable"))
 
 
 def test_fuzz_300_drop_body_states(tmp_path_factory, tmp_path):
     """DropBody's states (the body of the coupled drop, in four scenes with inputs that change
     every step): every refusal names its reason, no crash, no NaN under an OK status."""
     body = build_body(tmp_path_factory.mktemp("state_fuzz_body"))
-    proc, s = run_fuzz(tmp_path, "--fmu", body, "--mutations", 300, "--batch", 150, "--seed",
-                       20261222)
-    assert s is not None, proc.stdout[-3000:] + proc.stderr[-3000:]
-    assert s["failures"] == [], s["failures"][:5]
-    assert proc.returncode == 0 and s["recorded"] == 300
-    counts = s["counts"]
-    assert set(counts) <= {"refused", "ran", "run_error", "unencodable"}
-    assert counts["refused"] > 100 and counts["ran"] > 50
-    said = " ".join(s["messages"])
-    for words in ("FMU state refused: body", "FMU state: Real variable", "parameter '"):
-        assert words in said
+    _fmu_campaign(tmp_path, body, 300, 100, ("FMU state refused: body",
+                                             "FMU state: Real variable", "parameter '"))
 
 
 def test_harness_counts_crashes_and_hangs(tmp_path):

@@ -216,44 +216,31 @@ typedef struct {
     const double *wt;    /* N: the t column of L (db'/dt), NULL at constant speed */
 } Iter;
 
-/* y = A x, A and x real (y may not alias x): as matvec below. */
-static void matvec_real(int N, const double *A, const double *x, double *y)
-{
-    int i = 0;
-    for (; i + 4 <= N; i += 4) {
-        const double *a0 = A + (size_t)i * N, *a1 = a0 + N, *a2 = a1 + N, *a3 = a2 + N;
-        double c0 = 0.0, c1 = 0.0, c2 = 0.0, c3 = 0.0;
-        for (int j = 0; j < N; j++) {
-            c0 += a0[j] * x[j]; c1 += a1[j] * x[j]; c2 += a2[j] * x[j]; c3 += a3[j] * x[j];
-        }
-        y[i] = c0; y[i + 1] = c1; y[i + 2] = c2; y[i + 3] = c3;
+/* y = A x, A real N x N (row-major), x real (matvec_real) or complex (matvec), y not aliasing
+   x: four rows at a time so that their sums overlap, each summed over j in order from 0 as
+   a plain loop does. One definition for both types. */
+#define MATVEC(NAME, T)                                                                      \
+    static void NAME(int N, const double *A, const T *x, T *y)                                \
+    {                                                                                        \
+        int i = 0;                                                                           \
+        for (; i + 4 <= N; i += 4) {                                                         \
+            const double *a0 = A + (size_t)i * N, *a1 = a0 + N, *a2 = a1 + N, *a3 = a2 + N;  \
+            T c0 = 0.0, c1 = 0.0, c2 = 0.0, c3 = 0.0;                                        \
+            for (int j = 0; j < N; j++) {                                                    \
+                c0 += a0[j] * x[j]; c1 += a1[j] * x[j];                                      \
+                c2 += a2[j] * x[j]; c3 += a3[j] * x[j];                                      \
+            }                                                                                \
+            y[i] = c0; y[i + 1] = c1; y[i + 2] = c2; y[i + 3] = c3;                          \
+        }                                                                                    \
+        for (; i < N; i++) {                                                                 \
+            T c = 0.0;                                                                       \
+            for (int j = 0; j < N; j++) c += A[(size_t)i * N + j] * x[j];                    \
+            y[i] = c;                                                                        \
+        }                                                                                    \
     }
-    for (; i < N; i++) {
-        double c = 0.0;
-        for (int j = 0; j < N; j++) c += A[(size_t)i * N + j] * x[j];
-        y[i] = c;
-    }
-}
-
-/* y = A x, A real N x N (row-major), x complex (y may not alias x): four rows at a time so
-   that their sums overlap, each summed over j in order from 0 as a plain loop does. */
-static void matvec(int N, const double *A, const cplx *x, cplx *y)
-{
-    int i = 0;
-    for (; i + 4 <= N; i += 4) {
-        const double *a0 = A + (size_t)i * N, *a1 = a0 + N, *a2 = a1 + N, *a3 = a2 + N;
-        cplx c0 = 0.0, c1 = 0.0, c2 = 0.0, c3 = 0.0;
-        for (int j = 0; j < N; j++) {
-            c0 += a0[j] * x[j]; c1 += a1[j] * x[j]; c2 += a2[j] * x[j]; c3 += a3[j] * x[j];
-        }
-        y[i] = c0; y[i + 1] = c1; y[i + 2] = c2; y[i + 3] = c3;
-    }
-    for (; i < N; i++) {
-        cplx c = 0.0;
-        for (int j = 0; j < N; j++) c += A[(size_t)i * N + j] * x[j];
-        y[i] = c;
-    }
-}
+MATVEC(matvec_real, double)
+MATVEC(matvec, cplx)
+#undef MATVEC
 
 /* x = (s I - L/a')^-1 r, without the rank-one term, is linear_rhs, the LU solve of x_b and
    linear_rest; tmp has 2N entries. With the t column (docs/physics.md, end of M.7): the t
@@ -719,22 +706,18 @@ static size_t tables_scratch(const Hydro *hy)
     return nb + G * nb + 2 * G * N + G;
 }
 
-/* C (rows x cols, ld ldc) = A (rows x K, entry (i, k) at A[i ai + k ak]) B (K x cols, ld ldb),
-   or C += with acc; by tiles of 4 x 4 held in registers. Each entry is summed over k in
-   order from 0 (or from C), as the plain triple loop does: the same values to the last bit,
-   fewer loads and stores. */
+/* C (rows x cols, ld ldc) = A (rows x K, entry (i, k) at A[i ai + k ak]) B (K x cols, ld ldb)
+   by tiles of 4 x 4 held in registers. Each entry is summed over k in order from 0, as the
+   plain triple loop does: the same values to the last bit, fewer loads and stores. */
 static void tile_product(int rows, int cols, int K, const double *A, int ai, int ak,
-                         const double *B, int ldb, double *C, int ldc, int acc)
+                         const double *B, int ldb, double *C, int ldc)
 {
     for (int i0 = 0; i0 < rows; i0 += 4) {
         int ni = rows - i0 < 4 ? rows - i0 : 4;
         for (int j0 = 0; j0 < cols; j0 += 4) {
             int nj = cols - j0 < 4 ? cols - j0 : 4;
             if (ni == 4 && nj == 4) {
-                double c[4][4];
-                for (int i = 0; i < 4; i++)
-                    for (int j = 0; j < 4; j++)
-                        c[i][j] = acc ? C[(size_t)(i0 + i) * ldc + j0 + j] : 0.0;
+                double c[4][4] = {{0.0}};
                 for (int k = 0; k < K; k++) {
                     const double *b = B + (size_t)k * ldb + j0;
                     for (int i = 0; i < 4; i++) {
@@ -747,7 +730,7 @@ static void tile_product(int rows, int cols, int K, const double *A, int ai, int
             } else {
                 for (int i = i0; i < i0 + ni; i++)
                     for (int j = j0; j < j0 + nj; j++) {
-                        double c = acc ? C[(size_t)i * ldc + j] : 0.0;
+                        double c = 0.0;
                         for (int k = 0; k < K; k++)
                             c += A[(size_t)i * ai + (size_t)k * ak] * B[(size_t)k * ldb + j];
                         C[(size_t)i * ldc + j] = c;
@@ -793,7 +776,7 @@ static int tables_point(const Hydro *hy, double gamma, double x, double *Qi, dou
         double *tk = Tg + (size_t)k * G;
         for (int gq = 0; gq < G; gq++) tk[gq] = 2.0 * t[gq] * p1[gq] - p2[gq];
     }
-    tile_product(G, N, nb, Tg, 1, G, c0, N, Qg, N, 0);
+    tile_product(G, N, nb, Tg, 1, G, c0, N, Qg, N);
     const double *Sb = hy->S_breaks + (size_t)j * N * N, *fb = hy->f_breaks + (size_t)j * N;
     for (int r = 0; r < N; r++) {
         double acc = 0.0;
