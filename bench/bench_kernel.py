@@ -4,9 +4,10 @@
     python bench/bench_kernel.py --source OTHER.c ...
 
 REV's model/integrate/radau_kernel.c (any git revision whose C functions take the arguments
-this tree's kernel.py passes: _SIGNATURES) is compiled with the flags kernel.py uses and
-loaded beside this tree's kernel; the same Python code (this tree's) then runs model.simulate
-of case 2 at V = 12 m/s (N modes, the default rtol, 601 outputs) with each library in turn,
+this tree's kernel.py passes: _SIGNATURES) is compiled by kernel.py's own build (its
+compilers and flags) and loaded beside this tree's kernel; the same Python code (this
+tree's) then runs model.simulate of case 2 at V = 12 m/s (N modes, the default rtol, 601
+outputs) with each library in turn,
 --rounds times interleaved, --runs runs per round: CPU per run (time.process_time, best and
 median of the rounds) and its ratio to REV's. A second pass times each C entry point (its
 ctypes call included) over the same runs, for the split. Both libraries are checked to give
@@ -41,7 +42,7 @@ ENTRY_POINTS = ("stage_tables", "radau_attempt", "radau_factor", "end_point",
 
 
 def build_other(rev: str | None, source: Path | None, folder: Path):
-    """REV's kernel source (or the file `source`) compiled like kernel._build, loaded with
+    """REV's kernel source (or the file `source`) compiled by kernel._build, loaded with
     this tree's signatures."""
     if source is not None:
         src = Path(source).read_text()
@@ -51,10 +52,9 @@ def build_other(rev: str | None, source: Path | None, folder: Path):
                              capture_output=True, text=True, check=True).stdout
     c = folder / "radau_kernel_other.c"
     c.write_text(src)
-    so = folder / "radau_kernel_other.so"
-    cc = kernel._compilers()[0]
-    subprocess.run([cc, *kernel._FLAG_SETS[0], "-o", str(so), str(c), "-lm"], check=True,
-                   capture_output=True)
+    so = kernel._build(folder / "radau_kernel_other.so", source=c)
+    if so is None:
+        raise SystemExit("the other kernel did not compile: " + "; ".join(kernel.build_errors()))
     return kernel._load(so)
 
 
@@ -135,8 +135,8 @@ def main(argv=None) -> int:
     print(f"  {'CPU per run [ms]':28s} {label[:12]:>12s} {'this':>12s} {'ratio':>8s}")
     best = {k: min(v) for k, v in cpu.items()}
     med = {k: statistics.median(v) for k, v in cpu.items()}
-    for label, d in (("best of rounds", best), ("median of rounds", med)):
-        print(f"  {label:28s} {1e3 * d['other']:12.2f} {1e3 * d['this']:12.2f} "
+    for row, d in (("best of rounds", best), ("median of rounds", med)):
+        print(f"  {row:28s} {1e3 * d['other']:12.2f} {1e3 * d['this']:12.2f} "
               f"{d['this'] / d['other']:8.3f}")
     print(f"  {'C entry point [ms per run]':28s}")
     for fn in ENTRY_POINTS + ("all C",):

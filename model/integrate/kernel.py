@@ -80,16 +80,17 @@ def _compilers():
     return list(dict.fromkeys(p for p in map(shutil.which, names) if p))
 
 
-def _build(target: Path) -> Path | None:
-    """Compile SOURCE into `target` (written under a temporary name, then renamed, so that
-    processes compiling at the same time never load a half-written file)."""
+def _build(target: Path, source: Path = SOURCE) -> Path | None:
+    """Compile `source` (this package's SOURCE; bench/bench_kernel.py passes another version)
+    into `target` (written under a temporary name, then renamed, so that processes compiling
+    at the same time never load a half-written file)."""
     errors = []
     for cc in _compilers():
         for flags in _FLAG_SETS:
             target.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=target.stem, suffix=".tmp")
             os.close(fd)
-            cmd = [cc, *flags, "-o", tmp, str(SOURCE), "-lm"]
+            cmd = [cc, *flags, "-o", tmp, str(source), "-lm"]
             try:
                 done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
             except (OSError, subprocess.SubprocessError) as exc:
